@@ -129,7 +129,7 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
              duration_s: float | None = None, on_events: Callable[[list], None] | None = None,
              late_threshold_us: int | None = None, keep_latency: int = 200_000,
              save_calibration: Callable[[dict], None] | None = None,
-             save_interval_s: float = 60.0) -> LiveStats:
+             save_interval_s: float = 60.0, after_tick: Callable[[], None] | None = None) -> LiveStats:
     """Run the firmware on a live bus until ``stop`` is set (or ``duration_s`` elapsed).
 
     Between deadlines the loop blocks in ``port.recv`` with a timeout up to the next deadline, so a
@@ -140,6 +140,8 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     Bus health (``port.stats``) is polled every tick into ``fw.health`` and reported as events.
     ``save_calibration(cal)`` is called with :meth:`Firmware.calibration` every
     ``save_interval_s`` and once at the end (SIGTERM/SIGINT or duration), when there is one.
+    ``after_tick()`` runs in this thread after every tick (the service watchdog: it must only
+    be petted by a loop that really ticks).
     """
     clock = clock or ShipClock()
     stats = LiveStats()
@@ -204,6 +206,8 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             _save(fw, save_calibration)
         if on_events is not None and fw.events:
             on_events(fw.drain_events())
+        if after_tick is not None:
+            after_tick()
     if save_calibration is not None:
         _save(fw, save_calibration)
     return stats

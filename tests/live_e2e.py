@@ -75,4 +75,4 @@ def check_live(res, workdir: Path, duration: float, converge_s: float = 15.0) ->
     assert len(t) > 0.8 * 100 * (duration - converge_s), (len(t), run_log)
     assert rx.rejected == 0
     assert np.max(np.abs(err)) < 0.5, np.max(np.abs(err), axis=0)
-    assert "-> FINE" in run_log
+    assert "to=FINE" in run_log

@@ -112,18 +112,19 @@ def test_shipatt_run_loads_and_saves_the_state_file(tmp_path, capsys, content):
     cfg.write_text(f'[calibration]\nstate_file = "{state}"\nsave_interval_s = 0.2\n')
     try:
         rc = main(["--interface", "virtual", "--channel", f"cal-{os.getpid()}-{content}",
-                   "--config", str(cfg), "--duration", "0.5", "--quiet"])
+                   "--config", str(cfg), "--duration", "0.5"])
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
     err = capsys.readouterr().err
     assert rc == 0
     if content == "valid":
-        assert "warm start from stored calibration" in err and "saved to" in err
+        assert "warm start from stored calibration" in err and f"calibration=saved:{state}" in err
         cal, meta = calmod.from_bytes(state.read_bytes())
         assert cal["lever_arm"] == CAL["lever_arm"] and meta["warm_start"] is True
     else:
-        assert "warning" in err and "cold start" in err and "not saved (nothing learned)" in err
+        assert "WARNING" in err and "cold start" in err and "calibration=not_saved" in err
+        assert err.count("cold start") == 1     # the state file's problem is said once
         # a cold unit that learned nothing does not overwrite what is there
         assert state.exists() == (content == "corrupt")
 

@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("tools.report:main", "plots and summary (json, md) of a firmware output log, against truth if given"),
     "monitor": ("tools.monitor:main", "live terminal view of inbound/outbound data and the unit's health"),
     "bench": ("tools.bench:main", "benchmarks: accuracy matrix (bench accuracy) and speed (bench speed)"),
+    "selftest": ("tools.selftest:main", "power-on self-test: listen a few seconds, one PASS/FAIL line per check"),
     "config": ("tools.configtool:main", "print the default configuration or check a configuration file"),
 }
 

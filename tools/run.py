@@ -1,25 +1,118 @@
-"""``shipatt run``: the firmware on a live bus until SIGINT/SIGTERM, then a clean shutdown."""
+"""``shipatt run``: the firmware on a live bus until SIGINT/SIGTERM, then a clean shutdown.
+
+Logs to stderr through Python logging (journald-aware, drivers/logsetup.py): start and stop,
+mode changes and faults, one line each with key=value fields, and a summary every
+STATUS_LOG_INTERVAL_S; nothing per frame. Under systemd (Type=notify) it reports READY=1 once
+the bus is open and the first tick ran, STATUS= with mode and sigma, WATCHDOG=1 from the loop
+and STOPPING=1 (drivers/sdnotify.py). Exit codes: tools/exitcodes.py."""
 from __future__ import annotations
 
 import argparse
+import logging
+import math
+import re
 import sys
 import time
+from dataclasses import fields
+
+from tools import exitcodes
+
+log = logging.getLogger("shipatt.run")
+
+STATUS_LOG_INTERVAL_S = 600.0      # one summary line every 10 min: a day is 144 lines, not 8640
+DEG = 180.0 / math.pi
+_MODE_EVENT = re.compile(r"^mode (\w+) -> (\w+): (.*)$")
+
+
+def event_line(t_us: int, text: str) -> tuple[int, str]:
+    """A firmware event as (level, one key=value line)."""
+    m = _MODE_EVENT.match(text)
+    if m:
+        level = logging.WARNING if m.group(2) == "FAULT" else logging.INFO
+        return level, f"mode from={m.group(1)} to={m.group(2)} t={t_us / 1e6:.3f} reason=\"{m.group(3)}\""
+    return logging.WARNING, f"event t={t_us / 1e6:.3f} msg=\"{text}\""
+
+
+def sigma_deg(fw) -> tuple[float, float, float] | None:
+    ta = getattr(fw, "ta", None)
+    return None if ta is None else tuple(s * DEG for s in ta.attitude_sigma())
+
+
+def status_text(fw) -> str:
+    """STATUS= and the periodic log line: mode and 1-sigma attitude accuracy (deg)."""
+    s = sigma_deg(fw)
+    sig = "n/a" if s is None else "/".join(f"{v:.3f}" for v in s)
+    return f"mode={fw.mode.name} sigma_deg(r/p/h)={sig}"
+
+
+def port_stats_text(stats) -> str:
+    """PortStats as ``key=value`` (zero counters left out, state always given)."""
+    parts = []
+    for f in fields(stats):
+        v = getattr(stats, f.name)
+        if f.name == "state":
+            parts.append(f"state={getattr(v, 'value', v)}")
+        elif f.name == "last_error_class":
+            if v:
+                parts.append(f"last_error_class=0x{v:x}")
+        elif v:
+            parts.append(f"{f.name}={v}")
+    return " ".join(parts)
+
+
+def final_line(fw, stats, port_stats, cal_path: str | None) -> str:
+    errors = " ".join(f"{k.name}={v}" for k, v in fw.stats.frame_errors.items() if v) or "none"
+    text = (f"stopped ticks={stats.ticks} imu_samples={fw.stats.imu_samples} "
+            f"master_sets={fw.stats.master_sets} outputs={fw.stats.outputs} overruns={stats.overruns} "
+            f"late_ticks={stats.late_ticks} mode={fw.mode.name} frame_errors=[{errors}] "
+            f"port=[{port_stats_text(port_stats) if port_stats is not None else 'not opened'}]")
+    if cal_path:
+        text += (f" calibration=saved:{cal_path}" if fw.calibration() else " calibration=not_saved(nothing learned)")
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from drivers.busretry import parse_wait
+    from drivers.logsetup import LEVELS
+
+    ap = argparse.ArgumentParser(prog="shipatt run", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast (default: config)")
+    ap.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: config)")
+    ap.add_argument("--config", help="firmware TOML configuration (default: built-in defaults)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
+    ap.add_argument("--log-level", choices=LEVELS, default="info",
+                    help="least severe messages logged (default info: start/stop, mode changes, faults)")
+    ap.add_argument("--quiet", action="store_true", help="same as --log-level warning (faults only)")
+    ap.add_argument("--bus-wait", type=parse_wait, default=0.0, metavar="SECONDS",
+                    help="keep retrying to open the bus this long, with backoff ('inf': forever; "
+                         "the service uses it because can0 may come up after us; default 0: one try)")
+    ap.add_argument("--selftest", action="store_true",
+                    help="run `shipatt selftest` on the bus before the loop (results logged; the loop starts anyway)")
+    return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt run", description=__doc__)
-    ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast (default: config)")
-    ap.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: config)")
-    ap.add_argument("--config", help="firmware TOML configuration")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
-    ap.add_argument("--quiet", action="store_true", help="no status line every 10 s")
-    args = ap.parse_args(argv)
+    args = build_parser().parse_args(argv)
+    from drivers import logsetup
 
+    logsetup.configure("warning" if args.quiet else args.log_level)
+    try:
+        return _run(args)
+    except Exception as exc:   # noqa: BLE001 - one line (and the traceback at debug), a documented code
+        log.critical("internal error %s: %s (exit %d)", type(exc).__name__, exc, exitcodes.INTERNAL)
+        log.debug("traceback", exc_info=True)
+        return exitcodes.INTERNAL
+
+
+def _run(args) -> int:
     import cantools
 
     import dbc
-    from drivers.bus import BusConfig, CanPort
+    from drivers.bus import BusConfig, BusConfigError, CanPort
+    from drivers.busretry import TRANSIENT, open_with_retry
     from drivers.firmware_host import StopFlag, run_live
+    from drivers.sdnotify import Notifier, ServiceHeartbeat
     from firmware_py.codec import Codec
     from firmware_py.config import ConfigError
     from firmware_py.loop import Firmware
@@ -27,22 +120,51 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         cfg = load(args.config)
-    except ConfigError as exc:
-        print(f"shipatt run: {exc}", file=sys.stderr)
-        return 2
-    bus = BusConfig(interface=args.interface or cfg.bus.interface, channel=args.channel or cfg.bus.channel,
-                    bitrate=cfg.bus.bitrate)
-    codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+        bus = BusConfig(interface=args.interface or cfg.bus.interface, channel=args.channel or cfg.bus.channel,
+                        bitrate=cfg.bus.bitrate)
+        codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+    except (ConfigError, BusConfigError, ValueError) as exc:
+        log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
+        return exitcodes.CONFIG
     cal_path = cfg.calibration.state_file
     loaded = None
     if cal_path:
         from drivers.statefile import load_calibration
-        res = load_calibration(cal_path)
-        if res.warning:
-            print(f"shipatt run: warning: {res.warning}", file=sys.stderr, flush=True)
-        loaded = res.calibration
+        loaded = load_calibration(cal_path).calibration    # a problem is logged there, once
     fw = Firmware(cfg, codec, calibration=loaded)
     stop = StopFlag()
+    heartbeat = ServiceHeartbeat(Notifier())
+    where = f"{bus.interface}:{bus.channel}"
+
+    def open_port(receive_ids):
+        def wait(msg, delay_s):
+            heartbeat.waiting(f"waiting for {where}", extend_s=delay_s + 30.0)
+        try:
+            return open_with_retry(lambda: CanPort(bus, receive_ids=receive_ids), where, args.bus_wait,
+                                   should_stop=lambda: stop.stop, on_wait=wait)
+        except (BusConfigError, RuntimeError) as exc:   # bad bus configuration / netns guard
+            raise _ConfigProblem(str(exc)) from None
+
+    try:
+        if args.selftest:
+            from tools.selftest import run_selftest
+            port = open_port(None)
+            if port is None:
+                return _stopped(heartbeat)
+            with port:
+                heartbeat.waiting("selftest", extend_s=30.0)
+                for check in run_selftest(port, cfg):
+                    log.log(logging.INFO if check.ok else logging.WARNING, "selftest %s", check.line())
+        port = open_port(codec.inbound_ids())
+    except _ConfigProblem as exc:
+        log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
+        return exitcodes.CONFIG
+    except TRANSIENT as exc:    # still not there after --bus-wait
+        log.error("bus=%s cannot be opened: %s (exit %d)", where, exc, exitcodes.BUS)
+        return exitcodes.BUS
+    if port is None:
+        return _stopped(heartbeat)
+
     saver = None
     if cal_path:
         from drivers.statefile import save_calibration
@@ -54,19 +176,38 @@ def main(argv: list[str] | None = None) -> int:
 
     def log_events(events):
         for t_us, text in events:
-            print(f"{time.strftime('%H:%M:%S')} t={t_us / 1e6:.3f} {text}", file=sys.stderr, flush=True)
+            level, line = event_line(t_us, text)
+            log.log(level, "%s", line)
 
-    print(f"shipatt run: {bus.interface}:{bus.channel}, loop {cfg.rates.loop_hz:.0f} Hz, "
-          f"filter {cfg.alignment.filter}; Ctrl-C to stop", file=sys.stderr, flush=True)
-    with CanPort(bus, receive_ids=codec.inbound_ids()) as port:
+    next_summary = [time.monotonic() + STATUS_LOG_INTERVAL_S]
+
+    def after_tick():
+        now = time.monotonic()
+        text = status_text(fw)
+        heartbeat.tick(now, fw.mode.name, text)
+        if now >= next_summary[0]:
+            next_summary[0] = now + STATUS_LOG_INTERVAL_S
+            log.info("status %s imu_samples=%d master_sets=%d outputs=%d frame_errors=%d", text,
+                     fw.stats.imu_samples, fw.stats.master_sets, fw.stats.outputs,
+                     sum(fw.stats.frame_errors.values()))
+
+    log.info("start bus=%s loop_hz=%g filter=%s config=%s calibration=%s", where, cfg.rates.loop_hz,
+             cfg.alignment.filter, args.config or "defaults", cal_path or "none")
+    with port:
         stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
-                         save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s)
+                         save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s,
+                         after_tick=after_tick)
+        heartbeat.stopping(f"stopping, {status_text(fw)}")
     log_events(fw.drain_events())
-    print(f"shipatt run: stopped after {stats.ticks} ticks; {fw.stats.imu_samples} IMU samples, "
-          f"{fw.stats.master_sets} master sets, {fw.stats.outputs} outputs, overruns {stats.overruns}, "
-          f"late ticks {stats.late_ticks}; final mode {fw.mode.name}; frame errors "
-          f"{ {k.name: v for k, v in fw.stats.frame_errors.items() if v} or 'none'}; port {port.stats}"
-          + (f"; calibration {'saved to ' + cal_path if fw.calibration() else 'not saved (nothing learned)'}"
-             if cal_path else ""),
-          file=sys.stderr, flush=True)
-    return 0
+    log.info("%s", final_line(fw, stats, port.stats, cal_path))
+    return exitcodes.OK
+
+
+class _ConfigProblem(Exception):
+    pass
+
+
+def _stopped(heartbeat) -> int:
+    heartbeat.stopping("stopped while waiting for the bus")
+    log.info("stopped while waiting for the bus")
+    return exitcodes.OK
