@@ -115,10 +115,11 @@ def evaluate(obs: Observation, cfg, codec: Codec, bitrate: int,
     checks.append(Check(m.name, m.ok and obs.master_valid > 0, m.detail))
     limit = clock_limit_us(codec)
     if obs.clock_offsets_us:
-        worst = max(obs.clock_offsets_us, key=abs)
-        checks.append(Check("clock", abs(worst) < limit,
-                            f"host clock - master time of validity = {worst / US:+.3f} s "
-                            f"(limit +-{limit / US:.3f} s)"))
+        # the smallest (arrival - time of validity) is the clock offset plus the least bus latency
+        offset = min(obs.clock_offsets_us)
+        checks.append(Check("clock", abs(offset) < limit,
+                            f"host clock - ship time = {offset / US:+.3f} s (from the master's times "
+                            f"of validity; limit +-{limit / US:.3f} s)"))
     else:
         checks.append(Check("clock", False, "no master set to compare the host clock with"))
     bad = sum(obs.rejections.values())
