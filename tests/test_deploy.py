@@ -101,3 +101,10 @@ def test_networkd_files_set_bitrate_and_bus_off_restart():
     can1 = parse_unit(DEPLOY / "80-can1.network")
     assert can1["Match"]["Name"] == ["can1"]
     assert can1["CAN"]["BitRate"] == ["250K"] and can1["CAN"]["RestartSec"] == ["100ms"]
+
+
+def test_deployment_doc_lists_the_exit_codes_of_tools_exitcodes():
+    doc = (REPO / "docs" / "deployment.md").read_text()
+    rows = {int(line.split("|")[1]): line.split("|")[2].strip()
+            for line in doc.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()}
+    assert rows == exitcodes.DESCRIPTIONS

@@ -71,8 +71,15 @@ def final_line(fw, stats, port_stats, cal_path: str | None) -> str:
     return text
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _bus_wait(text: str) -> float:
     from drivers.busretry import parse_wait
+    try:
+        return parse_wait(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'inf', not {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
     from drivers.logsetup import LEVELS
 
     ap = argparse.ArgumentParser(prog="shipatt run", description=__doc__,
@@ -84,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-level", choices=LEVELS, default="info",
                     help="least severe messages logged (default info: start/stop, mode changes, faults)")
     ap.add_argument("--quiet", action="store_true", help="same as --log-level warning (faults only)")
-    ap.add_argument("--bus-wait", type=parse_wait, default=0.0, metavar="SECONDS",
+    ap.add_argument("--bus-wait", type=_bus_wait, default=0.0, metavar="SECONDS",
                     help="keep retrying to open the bus this long, with backoff ('inf': forever; "
                          "the service uses it because can0 may come up after us; default 0: one try)")
     ap.add_argument("--selftest", action="store_true",
