@@ -84,3 +84,30 @@ def parse_wait(text: str) -> float:
     if not v >= 0 or math.isnan(v):
         raise ValueError(text)
     return v
+
+
+#: receive failing this long with nothing received: the interface is gone (a USB adapter
+#: re-enumerated under a new index, the netdev deleted); the socket will not recover by itself
+BUS_LOST_AFTER_S = 5.0
+
+
+class BusLostWatch:
+    """Tells when a port's receive has only failed for ``BUS_LOST_AFTER_S`` (time comes in).
+
+    The caller then exits with exitcodes.BUS; systemd restarts the service and the bus is opened
+    anew (waiting for it with --bus-wait), which a socket bound to a vanished interface cannot do.
+    """
+
+    def __init__(self, after_s: float | None = None) -> None:
+        self.after_s = BUS_LOST_AFTER_S if after_s is None else after_s
+        self._seen = (0, 0)
+        self._failing_since: float | None = None
+
+    def lost(self, now_s: float, rx_ok: int, rx_errors: int) -> bool:
+        ok_before, err_before = self._seen
+        self._seen = (rx_ok, rx_errors)
+        if rx_ok != ok_before:
+            self._failing_since = None
+        elif rx_errors != err_before and self._failing_since is None:
+            self._failing_since = now_s
+        return self._failing_since is not None and now_s - self._failing_since >= self.after_s

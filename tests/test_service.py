@@ -317,3 +317,44 @@ def test_event_lines_are_key_value_and_port_stats_readable():
     s = PortStats(tx_ok=5, rx=7, state=PortState.BUS_OFF, last_error_class=0x40)
     assert port_stats_text(s) == "tx_ok=5 rx=7 last_error_class=0x40 state=bus_off"
     assert "PortStats(" not in port_stats_text(PortStats())
+
+
+def test_bus_lost_watch():
+    from drivers.busretry import BusLostWatch
+    w = BusLostWatch(after_s=5.0)
+    assert not w.lost(0.0, 10, 0)
+    assert not w.lost(1.0, 10, 3)          # failing since 1.0
+    assert not w.lost(5.9, 10, 50)
+    assert w.lost(6.0, 10, 60)
+    assert not w.lost(6.1, 11, 60)         # a frame received: the bus is back
+    assert not w.lost(20.0, 11, 60)        # quiet bus without errors is not lost
+
+
+class _VanishedBus(can.BusABC):
+    """A socket whose interface went away: every receive fails, every send fails."""
+
+    def __init__(self):
+        super().__init__(channel="gone")
+
+    def _recv_internal(self, timeout):
+        raise can.CanOperationError("Failed to receive: No such device", 19)
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("Failed to transmit: No such device", 19)
+
+
+def test_shipatt_run_exits_with_the_bus_code_when_the_interface_vanishes(monkeypatch, capsys):
+    import drivers.bus
+    import drivers.busretry
+    from tools.run import main
+    real = drivers.bus.CanPort
+    monkeypatch.setattr(drivers.bus, "CanPort", lambda cfg, **k: real(cfg, bus=_VanishedBus(), **k))
+    monkeypatch.setattr(drivers.busretry, "BUS_LOST_AFTER_S", 0.3)
+    try:
+        rc = main(["--interface", "virtual", "--channel", "vanish", "--duration", "20"])
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    err = capsys.readouterr().err
+    assert rc == exitcodes.BUS
+    assert "bus=virtual:vanish lost: receive failing" in err and "Traceback" not in err

@@ -117,7 +117,7 @@ def _run(args) -> int:
 
     import dbc
     from drivers.bus import BusConfig, BusConfigError, CanPort
-    from drivers.busretry import TRANSIENT, open_with_retry
+    from drivers.busretry import TRANSIENT, BusLostWatch, open_with_retry
     from drivers.firmware_host import StopFlag, run_live
     from drivers.sdnotify import Notifier, ServiceHeartbeat
     from firmware_py.codec import Codec
@@ -187,9 +187,16 @@ def _run(args) -> int:
             log.log(level, "%s", line)
 
     next_summary = [time.monotonic() + STATUS_LOG_INTERVAL_S]
+    bus_watch = BusLostWatch()
+    bus_lost = []
 
     def after_tick():
         now = time.monotonic()
+        if bus_watch.lost(now, port.stats.rx, port.stats.rx_errors) and not bus_lost:
+            bus_lost.append(now)
+            stop.stop = True
+            log.error("bus=%s lost: receive failing for %.0f s (rx_errors=%d); exit %d for a restart",
+                      where, bus_watch.after_s, port.stats.rx_errors, exitcodes.BUS)
         text = status_text(fw)
         heartbeat.tick(now, fw.mode.name, text)
         if now >= next_summary[0]:
@@ -207,7 +214,7 @@ def _run(args) -> int:
         heartbeat.stopping(f"stopping, {status_text(fw)}")
     log_events(fw.drain_events())
     log.info("%s", final_line(fw, stats, port.stats, cal_path))
-    return exitcodes.OK
+    return exitcodes.BUS if bus_lost else exitcodes.OK
 
 
 class _ConfigProblem(Exception):
