@@ -358,3 +358,37 @@ def test_shipatt_run_exits_with_the_bus_code_when_the_interface_vanishes(monkeyp
     err = capsys.readouterr().err
     assert rc == exitcodes.BUS
     assert "bus=virtual:vanish lost: receive failing" in err and "Traceback" not in err
+
+
+def test_a_bus_fault_is_one_log_line(monkeypatch, capsys, virtual_channel):
+    import drivers.bus
+    from drivers.bus import FaultyBus
+    from tools.run import main
+    real = drivers.bus.CanPort
+
+    def faulty_port(cfg, **k):
+        fb = FaultyBus(can.Bus(interface="virtual", channel=cfg.channel))
+        fb.inject_bus_off()
+        return real(cfg, bus=fb, **k)
+    monkeypatch.setattr(drivers.bus, "CanPort", faulty_port)
+    try:
+        rc = main(["--interface", "virtual", "--channel", virtual_channel, "--duration", "0.5"])
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    err = capsys.readouterr().err
+    assert rc == exitcodes.OK
+    lines = [line for line in err.splitlines() if "bus-off" in line]
+    assert len(lines) == 1 and 'event t=' in lines[0], err
+
+
+def test_repeated_faults_are_throttled_with_a_count_mode_changes_never():
+    from tools.run import EventThrottle
+    th = EventThrottle(repeat_s=10.0)
+    first = th.line(0.0, 0, "CAN send failed: 3 frames (3 total)")
+    assert first == (logging.WARNING, 'event t=0.000 msg="CAN send failed: 3 frames (3 total)"')
+    assert all(th.line(0.1 * i, 0, f"CAN send failed: 3 frames ({3 * i} total)") is None for i in range(1, 50))
+    assert th.line(10.0, 0, "CAN send failed: 1 frames (200 total)")[1].endswith("repeated=49")
+    assert th.line(10.1, 0, "CAN bus-off (1 so far): waiting") is not None     # another kind
+    for i in range(5):
+        assert th.line(10.2, 0, "mode FINE -> COASTING: master data lost") is not None

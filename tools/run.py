@@ -33,6 +33,33 @@ def event_line(t_us: int, text: str) -> tuple[int, str]:
     return logging.WARNING, f"event t={t_us / 1e6:.3f} msg=\"{text}\""
 
 
+EVENT_REPEAT_S = 10.0     # the same kind of fault is logged at most once per this (with a count)
+
+
+class EventThrottle:
+    """Repeats of one kind of event (same text but for its numbers), e.g. a failed send per
+    output while the bus is off, are logged once per EVENT_REPEAT_S with ``repeated=N``.
+    Mode changes always pass."""
+
+    def __init__(self, repeat_s: float = EVENT_REPEAT_S) -> None:
+        self.repeat_s = repeat_s
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def line(self, now_s: float, t_us: int, text: str) -> tuple[int, str] | None:
+        level, line = event_line(t_us, text)
+        if _MODE_EVENT.match(text):
+            return level, line
+        kind = re.sub(r"[0-9]+", "#", text)
+        last = self._last.get(kind)
+        if last is not None and now_s - last < self.repeat_s:
+            self._held[kind] = self._held.get(kind, 0) + 1
+            return None
+        self._last[kind] = now_s
+        held = self._held.pop(kind, 0)
+        return level, line + (f" repeated={held}" if held else "")
+
+
 def sigma_deg(fw) -> tuple[float, float, float] | None:
     ta = getattr(fw, "ta", None)
     return None if ta is None else tuple(s * DEG for s in ta.attitude_sigma())
@@ -79,6 +106,16 @@ def _bus_wait(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected seconds >= 0 or 'inf', not {text!r}") from None
 
 
+class _ReportedByBusWatch(logging.Filter):
+    """CanPort logs state changes and failed sends itself; in ``run`` the host's BusWatch reports
+    the same faults as firmware events (one line each, and counted): drop the port's copy."""
+
+    FUNCS = frozenset({"_set_state", "send"})
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.funcName not in self.FUNCS
+
+
 def build_parser() -> argparse.ArgumentParser:
     from drivers.logsetup import LEVELS
 
@@ -104,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     from drivers import logsetup
 
     logsetup.configure("warning" if args.quiet else args.log_level)
+    bus_log = logging.getLogger("drivers.bus")
+    if not any(isinstance(f, _ReportedByBusWatch) for f in bus_log.filters):
+        bus_log.addFilter(_ReportedByBusWatch())
     try:
         return _run(args)
     except Exception as exc:   # noqa: BLE001 - one line (and the traceback at debug), a documented code
@@ -181,10 +221,14 @@ def _run(args) -> int:
                                              "warm_start": fw.warm_start})
     period_us = int(round(1e6 / cfg.rates.loop_hz))
 
+    throttle = EventThrottle()
+
     def log_events(events):
+        now = time.monotonic()
         for t_us, text in events:
-            level, line = event_line(t_us, text)
-            log.log(level, "%s", line)
+            out = throttle.line(now, t_us, text)
+            if out is not None:
+                log.log(out[0], "%s", out[1])
 
     next_summary = [time.monotonic() + STATUS_LOG_INTERVAL_S]
     bus_watch = BusLostWatch()
