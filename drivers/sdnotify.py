@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+from typing import Callable
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,7 @@ class Notifier:
     def __init__(self, environ: dict[str, str] | None = None) -> None:
         env = os.environ if environ is None else environ
         path = env.get("NOTIFY_SOCKET") or None
+        self.path = path
         self._addr: str | bytes | None = None
         self._sock: socket.socket | None = None
         self._failed = False
@@ -58,7 +60,7 @@ class Notifier:
         except OSError as exc:
             if not self._failed:        # once: a broken socket would otherwise log 200 times/s
                 self._failed = True
-                log.warning("sd_notify to %s failed: %s", os.environ.get("NOTIFY_SOCKET", "?"), exc)
+                log.warning("sd_notify to %s failed: %s", self.path, exc)
             return False
 
     def close(self) -> None:
@@ -82,7 +84,7 @@ def _watchdog_usec(env) -> int | None:
 class ServiceHeartbeat:
     """READY / STATUS / WATCHDOG / STOPPING policy of ``shipatt run`` (time comes in as data).
 
-    ``tick(now_s, status)`` after every loop tick: the first call sends ``READY=1`` (the bus is
+    ``tick(now_s, mode, status)`` after every loop tick: the first call sends ``READY=1`` (the bus is
     open and the first tick ran); then ``WATCHDOG=1`` every ``WATCHDOG_FRACTION`` of the
     watchdog interval and ``STATUS=`` when the text changes (at most every ``STATUS_INTERVAL_S``,
     at once when the mode in it changes).
@@ -99,7 +101,11 @@ class ServiceHeartbeat:
         self._status: str | None = None
         self._mode: str | None = None
 
-    def tick(self, now_s: float, mode: str, status: str) -> None:
+    def tick(self, now_s: float, mode: str, status: Callable[[], str]) -> None:
+        """``status()`` is called only when STATUS= may be due (a 200 Hz loop must not format
+        text it does not send); nothing at all happens without a notify socket."""
+        if not self.notifier.enabled:
+            return
         fields: dict[str, object] = {}
         if not self.ready:
             self.ready = True
@@ -107,10 +113,13 @@ class ServiceHeartbeat:
         if self.pet_interval_s is not None and now_s >= self._next_pet:
             self._next_pet = now_s + self.pet_interval_s
             fields["WATCHDOG"] = 1
-        if status != self._status and (mode != self._mode or now_s >= self._next_status):
-            self._status, self._mode = status, mode
+        if mode != self._mode or now_s >= self._next_status:
             self._next_status = now_s + STATUS_INTERVAL_S
-            fields["STATUS"] = status
+            self._mode = mode
+            text = status()
+            if text != self._status:
+                self._status = text
+                fields["STATUS"] = text
         if fields:
             self.notifier.notify(**fields)
 

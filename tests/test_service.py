@@ -87,6 +87,8 @@ def test_notifier_survives_a_vanished_supervisor(tmp_path, caplog):
 
 
 class _Recorder:
+    enabled = True
+
     def __init__(self):
         self.sent = []
         self.watchdog_usec = 1_000_000
@@ -99,18 +101,25 @@ def test_heartbeat_policy_ready_once_watchdog_at_half_interval_status_on_change(
     rec = _Recorder()
     hb = ServiceHeartbeat(rec)
     assert hb.pet_interval_s == 0.5
-    hb.tick(0.0, "WAITING", "mode=WAITING")
+    asked = []
+
+    def status(text):
+        def f():
+            asked.append(text)
+            return text
+        return f
+    hb.tick(0.0, "WAITING", status("mode=WAITING"))
     assert rec.sent[0] == {"READY": 1, "WATCHDOG": 1, "STATUS": "mode=WAITING"}
-    for i in range(1, 100):          # 200 Hz ticks for 0.5 s: nothing new to say
-        hb.tick(i * 0.005, "WAITING", "mode=WAITING")
-    assert len(rec.sent) == 1
-    hb.tick(0.5, "WAITING", "mode=WAITING")
+    for i in range(1, 100):          # 200 Hz ticks for 0.5 s: nothing new to say, no text made
+        hb.tick(i * 0.005, "WAITING", status("mode=WAITING"))
+    assert len(rec.sent) == 1 and len(asked) == 1
+    hb.tick(0.5, "WAITING", status("mode=WAITING"))
     assert rec.sent[-1] == {"WATCHDOG": 1}
-    hb.tick(0.51, "COARSE", "mode=COARSE")          # a mode change is told at once
+    hb.tick(0.51, "COARSE", status("mode=COARSE"))          # a mode change is told at once
     assert rec.sent[-1] == {"STATUS": "mode=COARSE"}
-    hb.tick(0.52, "COARSE", "mode=COARSE sigma=1")  # sigma changes: at most once a second
+    hb.tick(0.52, "COARSE", status("mode=COARSE sigma=1"))  # sigma changes: at most once a second
     assert rec.sent[-1] == {"STATUS": "mode=COARSE"}
-    hb.tick(1.6, "COARSE", "mode=COARSE sigma=1")
+    hb.tick(1.6, "COARSE", status("mode=COARSE sigma=1"))
     assert rec.sent[-1] == {"WATCHDOG": 1, "STATUS": "mode=COARSE sigma=1"}
     assert sum("READY" in m for m in rec.sent) == 1
     hb.stopping()
@@ -135,7 +144,7 @@ def test_a_stalled_loop_stops_petting_the_watchdog(notify_socket, virtual_channe
     stop = StopFlag(install_signals=False)
     port = CanPort(BusConfig(interface="virtual", channel=virtual_channel), receive_ids=codec.inbound_ids())
     th = threading.Thread(target=run_live, args=(fw, port, 5000, stop),
-                          kwargs={"after_tick": lambda: hb.tick(time.monotonic(), fw.mode.name, "x")})
+                          kwargs={"after_tick": lambda: hb.tick(time.monotonic(), fw.mode.name, lambda: "x")})
     th.start()
     try:
         first = drain(sock, timeout=5.0)

@@ -241,11 +241,10 @@ def _run(args) -> int:
             stop.stop = True
             log.error("bus=%s lost: receive failing for %.0f s (rx_errors=%d); exit %d for a restart",
                       where, bus_watch.after_s, port.stats.rx_errors, exitcodes.BUS)
-        text = status_text(fw)
-        heartbeat.tick(now, fw.mode.name, text)
+        heartbeat.tick(now, fw.mode.name, lambda: status_text(fw))
         if now >= next_summary[0]:
             next_summary[0] = now + STATUS_LOG_INTERVAL_S
-            log.info("status %s imu_samples=%d master_sets=%d outputs=%d frame_errors=%d", text,
+            log.info("status %s imu_samples=%d master_sets=%d outputs=%d frame_errors=%d", status_text(fw),
                      fw.stats.imu_samples, fw.stats.master_sets, fw.stats.outputs,
                      sum(fw.stats.frame_errors.values()))
 
