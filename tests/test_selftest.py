@@ -135,3 +135,18 @@ def test_check_line_and_clock_limit():
     assert Check("imu", True, "200 Hz").line() == "PASS imu: 200 Hz"
     assert Check("imu", False, "x").line() == "FAIL imu: x"
     assert clock_limit_us(Codec.from_file()) == 8_388_608     # half the 24-bit IMU TOV wrap
+
+
+def test_selftest_through_the_console_command():
+    import subprocess
+    import sys
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "selftest", "--duration", "0"],
+                         capture_output=True, text=True, cwd=repo, timeout=60)
+    assert res.returncode == exitcodes.CONFIG and "--duration" in res.stderr and "Traceback" not in res.stderr
+    res = subprocess.run([sys.executable, "-m", "tools.cli", "selftest", "--interface", "socketcan",
+                          "--channel", "shipattnone0", "--duration", "0.1"],
+                         capture_output=True, text=True, cwd=repo, timeout=60)
+    assert res.returncode == exitcodes.BUS and "shipattnone0" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
