@@ -48,4 +48,6 @@ def configure(level: str = "info", stream=None, environ=None) -> logging.Handler
         root.removeHandler(old)
     root.addHandler(handler)
     root.setLevel(level.upper())
+    # python-can says "Created a socket" and the like at INFO: library chatter, not unit events
+    logging.getLogger("can").setLevel(logging.DEBUG if level == "debug" else logging.WARNING)
     return handler
