@@ -15,6 +15,8 @@ import tomllib
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, get_type_hints
 
+from . import n2k, nmea0183
+
 
 class ConfigError(ValueError):
     """A configuration value or key is wrong; the message names the key and what is expected."""
@@ -133,6 +135,85 @@ class CalibrationSection:
 
 
 @dataclass
+class Nmea0183Section:
+    """NMEA 0183 output (docs/nmea.md); ``shipatt run --nmea0183 TARGET`` adds targets."""
+    target: str = ""                    # "" none | serial:/dev/ttyUSB0:38400 | udp:HOST:PORT | file:PATH
+    baud: int = 38400                   # serial line rate when the target names none
+    sentences: list[str] = field(default_factory=lambda: list(nmea0183.DEFAULT_SENTENCES))
+    rates: dict[str, float] = field(default_factory=dict)   # Hz per sentence, e.g. {HDT = 5}; others 10 Hz
+    talker: str = nmea0183.DEFAULT_TALKER
+
+    def rates_hz(self) -> dict[str, float]:
+        """Every configured sentence with its rate (Hz)."""
+        return {n: float(self.rates.get(n, nmea0183.DEFAULT_RATE_HZ)) for n in self.sentences}
+
+    def validate(self, where: str) -> None:
+        for n in self.sentences:
+            _choice(where, "sentences", n, tuple(nmea0183.SENTENCES))
+        if len(set(self.sentences)) != len(self.sentences):
+            raise ConfigError(f"{where}.sentences: a sentence is listed twice")
+        for n, hz in self.rates.items():
+            if n not in self.sentences:
+                raise ConfigError(f"{where}.rates.{n}: not one of the configured sentences "
+                                  f"({', '.join(self.sentences)})")
+            _positive(f"{where}.rates", n, hz)
+            _between(f"{where}.rates", n, hz, 0.0, nmea0183.MAX_RATE_HZ)
+        if len(self.talker) != 2 or not self.talker.isascii() or not self.talker.isupper():
+            raise ConfigError(f"{where}.talker: '{self.talker}' is not a two-letter talker id (e.g. HE, GP, II)")
+        if self.baud not in nmea0183.BAUD_RATES:
+            raise ConfigError(f"{where}.baud: {self.baud} is not one of {', '.join(map(str, nmea0183.BAUD_RATES))}")
+        if self.target:
+            try:
+                nmea0183.check_target(nmea0183.parse_target(self.target, self.baud), self.rates_hz())
+            except ValueError as exc:
+                raise ConfigError(f"{where}.target: {exc}") from None
+
+
+@dataclass
+class Nmea2000Section:
+    """The NMEA 2000 node on a second CAN port (docs/nmea.md)."""
+    interface: str = ""                 # "" none | socketcan | virtual
+    channel: str = "can1"
+    bitrate: int = 250000
+    address: int = 35                   # preferred source address (a stored claimed one wins)
+    address_file: str = ""              # where the claimed address is kept across restarts
+    unique_number: int = 1              # NAME: 21 bits, unique per unit of one manufacturer
+    manufacturer_code: int = 2046       # NAME: 11 bits (2046: none assigned; set yours)
+    device_instance: int = 0
+    system_instance: int = 0
+    attitude_hz: float = 10.0           # PGN 127257
+    heading_hz: float = 10.0            # PGN 127250
+    rate_of_turn_hz: float = 10.0       # PGN 127251
+    system_time_hz: float = 10.0        # PGN 126992
+
+    def validate(self, where: str) -> None:
+        if self.interface:
+            _choice(where, "interface", self.interface, ("socketcan", "virtual"))
+        if self.bitrate != 250000:
+            raise ConfigError(f"{where}.bitrate: NMEA 2000 runs at 250000 bit/s (got {self.bitrate})")
+        _between(where, "address", self.address, 0, 251)
+        _between(where, "unique_number", self.unique_number, 0, (1 << 21) - 1)
+        _between(where, "manufacturer_code", self.manufacturer_code, 0, (1 << 11) - 1)
+        _between(where, "device_instance", self.device_instance, 0, 255)
+        _between(where, "system_instance", self.system_instance, 0, 15)
+        for key in _N2K_RATE_KEYS:
+            _positive(where, key, getattr(self, key))
+            _between(where, key, getattr(self, key), 0.0, n2k.MAX_RATE_HZ)
+        load = n2k.bus_load(self.rates_hz())
+        if load >= n2k.MAX_BUS_LOAD:
+            raise ConfigError(f"{where}: the PGN rates load the bus {100 * load:.1f} % of 250 kbit/s "
+                              f"(must stay under {100 * n2k.MAX_BUS_LOAD:.0f} %)")
+
+    def rates_hz(self) -> dict[int, float]:
+        """PGN -> rate (Hz) of the cyclic PGNs."""
+        return {pgn: getattr(self, key) for key, pgn in _N2K_RATE_KEYS.items()}
+
+
+_N2K_RATE_KEYS = {"attitude_hz": n2k.ATTITUDE, "heading_hz": n2k.VESSEL_HEADING,
+                  "rate_of_turn_hz": n2k.RATE_OF_TURN, "system_time_hz": n2k.SYSTEM_TIME}
+
+
+@dataclass
 class FirmwareConfig:
     bus: BusSection = field(default_factory=BusSection)
     ids: dict[str, int] = field(default_factory=dict)   # message name -> CAN ID override
@@ -140,6 +221,8 @@ class FirmwareConfig:
     alignment: AlignmentSection = field(default_factory=AlignmentSection)
     thresholds: ThresholdsSection = field(default_factory=ThresholdsSection)
     calibration: CalibrationSection = field(default_factory=CalibrationSection)
+    nmea0183: Nmea0183Section = field(default_factory=Nmea0183Section)
+    nmea2000: Nmea2000Section = field(default_factory=Nmea2000Section)
 
     def validate(self) -> "FirmwareConfig":
         for f in fields(self):
@@ -199,6 +282,8 @@ def _toml_value(v: Any) -> str:
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     return repr(v)
 
 
@@ -221,6 +306,10 @@ def _build(cls, raw: Any, where: str):
             if not isinstance(value, dict):
                 raise ConfigError(f"{path}: expected a table of MESSAGE_NAME = id")
             kwargs[key] = dict(value)
+        elif getattr(hint, "__origin__", None) is dict:     # a table of NAME = value
+            if not isinstance(value, dict):
+                raise ConfigError(f"{path}: expected a table of NAME = value")
+            kwargs[key] = {k: _coerce(f"{path}.{k}", v, hint.__args__[1]) for k, v in value.items()}
         else:
             kwargs[key] = _coerce(path, value, hint)
     return cls(**kwargs)
