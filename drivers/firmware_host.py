@@ -35,12 +35,21 @@ def tick_grid(t_us: int, period_us: int) -> int:
 
 
 def replay(fw: Firmware, frames: Iterable, period_us: int,
-           sink: Callable[[int, int, bytes], None], progress: Callable[[int], None] | None = None) -> int:
+           sink: Callable[[int, int, bytes], None], progress: Callable[[int], None] | None = None,
+           outputs: Callable[[int, list], None] | None = None) -> int:
     """Feed log frames (objects with ``t_us``, ``can_id``, ``data``) through the firmware in log time.
 
     Every frame the firmware sends goes to ``sink(t_us, can_id, data)`` stamped with the log time
-    at which it was produced. Returns the number of inbound frames processed.
+    at which it was produced. ``outputs(t_us, frames)`` (e.g. ``drivers.outputs.Outputs``, the
+    NMEA ports) gets every batch the firmware returned, empty ones too (they carry the time).
+    Returns the number of inbound frames processed.
     """
+    def emit(t: int, outs: list) -> None:
+        for cid, data in outs:
+            sink(t, cid, data)
+        if outputs is not None:
+            outputs(t, outs)
+
     next_tick: int | None = None
     n = 0
     for f in frames:
@@ -48,17 +57,14 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
         if next_tick is None:
             next_tick = tick_grid(t, period_us)
         while t >= next_tick:
-            for cid, data in fw.on_tick(next_tick):
-                sink(next_tick, cid, data)
+            emit(next_tick, fw.on_tick(next_tick))
             next_tick += period_us
-        for cid, data in fw.on_frame(t, f.can_id, f.data):
-            sink(t, cid, data)
+        emit(t, fw.on_frame(t, f.can_id, f.data))
         n += 1
         if progress is not None and n % 20000 == 0:
             progress(n)
     if next_tick is not None:  # one last tick flushes pending low-rate outputs
-        for cid, data in fw.on_tick(next_tick):
-            sink(next_tick, cid, data)
+        emit(next_tick, fw.on_tick(next_tick))
     return n
 
 
@@ -129,7 +135,8 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
              duration_s: float | None = None, on_events: Callable[[list], None] | None = None,
              late_threshold_us: int | None = None, keep_latency: int = 200_000,
              save_calibration: Callable[[dict], None] | None = None,
-             save_interval_s: float = 60.0) -> LiveStats:
+             save_interval_s: float = 60.0,
+             outputs: Callable[[int, list], None] | None = None) -> LiveStats:
     """Run the firmware on a live bus until ``stop`` is set (or ``duration_s`` elapsed).
 
     Between deadlines the loop blocks in ``port.recv`` with a timeout up to the next deadline, so a
@@ -140,6 +147,7 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     Bus health (``port.stats``) is polled every tick into ``fw.health`` and reported as events.
     ``save_calibration(cal)`` is called with :meth:`Firmware.calibration` every
     ``save_interval_s`` and once at the end (SIGTERM/SIGINT or duration), when there is one.
+    ``outputs(t_us, frames)`` gets every batch the firmware returned (see :func:`replay`).
     """
     clock = clock or ShipClock()
     stats = LiveStats()
@@ -166,13 +174,17 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
                 continue
             b0 = mono()
             _rx_us, can_id, data = frame
-            outs = fw.on_frame(clock.now_us(), can_id, data)
+            now = clock.now_us()
+            outs = fw.on_frame(now, can_id, data)
             for cid, d in outs:
                 port.send(cid, d)
             b1 = mono()
-            window_busy += (b1 - b0) / 1e9
             if outs and len(stats.latencies_us) < keep_latency:
-                stats.latencies_us.append((b1 - b0) // 1000)
+                stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
+            if outputs is not None:
+                outputs(now, outs)
+                b1 = mono()
+            window_busy += (b1 - b0) / 1e9
         woke = mono()
         lateness = woke - deadline
         if len(stats.tick_jitter_us) < keep_latency:
@@ -180,8 +192,12 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
         if lateness > late_threshold_us * 1000:
             stats.late_ticks += 1
         b0 = mono()
-        for cid, d in fw.on_tick(clock.now_us()):
+        now = clock.now_us()
+        outs = fw.on_tick(now)
+        for cid, d in outs:
             port.send(cid, d)
+        if outputs is not None:
+            outputs(now, outs)
         b1 = mono()
         window_busy += (b1 - b0) / 1e9
         stats.ticks += 1

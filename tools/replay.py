@@ -35,7 +35,8 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) -> dict:
+def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
+                nmea_targets: list[str] = (), n2k_log: str | None = None) -> dict:
     import cantools
 
     import dbc
@@ -46,19 +47,26 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) 
 
     with open(in_path, "rb") as fh:
         total = sum(1 for _ in fh)
-    codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+    db = cantools.database.load_file(dbc.path())
+    codec = Codec(db, cfg.ids or None)
     fw = Firmware(cfg, codec)
+    from drivers import outputs as outputs_mod
+    outputs = outputs_mod.build(cfg, lambda: Codec(db, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
     bar = Progress(total, "replay", progress)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
     c0 = time.process_time()    # CPU time too: on a shared machine it varies less than wall time
     channel = "can0"
-    with LogWriter(out_path, channel=channel, flush_every=0) as out:  # buffered: a replay is offline
-        n = replay(fw, read_rx(in_path), period_us, out.write, progress=bar)
+    try:
+        with LogWriter(out_path, channel=channel, flush_every=0) as out:  # buffered: a replay is offline
+            n = replay(fw, read_rx(in_path), period_us, out.write, progress=bar, outputs=outputs or None)
+    finally:
+        outputs.close()
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     bar.done(n)
-    return {"frames_in": n, "frames_out": fw.stats.outputs, "wall_s": wall, "cpu_s": cpu, "firmware": fw}
+    return {"frames_in": n, "frames_out": fw.stats.outputs, "wall_s": wall, "cpu_s": cpu, "firmware": fw,
+            "outputs": outputs}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -68,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--output", required=True, help="candump -L log of every frame the firmware sent")
     ap.add_argument("--config", help="firmware TOML configuration")
     ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    ap.add_argument("--nmea0183", action="append", default=[], metavar="TARGET",
+                    help="NMEA 0183 output, repeatable, e.g. file:OUT.nmea (TAG blocks with ship time)")
+    ap.add_argument("--n2k-log", default=None, metavar="OUT_N2K.log",
+                    help="the NMEA 2000 node's traffic as a candump -L log with ship time")
     args = ap.parse_args(argv)
 
     from drivers.candump import CandumpFormatError
@@ -82,16 +94,39 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.input).is_file():
         print(f"shipatt replay: {args.input}: no such file", file=sys.stderr)
         return 2
+    clash = _output_clash(args)
+    if clash:
+        print(f"shipatt replay: {clash}", file=sys.stderr)
+        return 2
     try:
-        r = replay_file(args.input, args.output, cfg, args.progress)
+        r = replay_file(args.input, args.output, cfg, args.progress, args.nmea0183, args.n2k_log)
     except CandumpFormatError as exc:
         print(f"shipatt replay: {args.input}: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:   # a bad --nmea0183 target, an output that cannot be opened
+        print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
     fw = r["firmware"]
     errors = {k.name: v for k, v in fw.stats.frame_errors.items() if v}
     print(f"replayed {r['frames_in']} frames in {r['wall_s']:.2f} s; {fw.stats.imu_samples} IMU samples, "
           f"{fw.stats.master_sets} master sets, {fw.stats.updates} filter updates; final mode {fw.mode.name}; "
           f"frame errors {errors or 'none'}; output: {args.output}")
+    if r["outputs"]:
+        print(r["outputs"].summary())
     for t_us, text in fw.drain_events()[:50]:
         print(f"  event t={t_us / 1e6:.3f} s  {text}")
     return 0
+
+
+def _output_clash(args) -> str | None:
+    """Two outputs on one path, or an output on the input: refused (the input is never overwritten)."""
+    paths = [("-o", args.output)] + [("--nmea0183", t[5:]) for t in args.nmea0183 if t.startswith("file:")]
+    if args.n2k_log:
+        paths.append(("--n2k-log", args.n2k_log))
+    seen = {Path(args.input).resolve(): "the input"}
+    for opt, p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            return f"{opt} {p}: same file as {seen[key]}"
+        seen[key] = f"{opt} {p}"
+    return None

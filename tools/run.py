@@ -13,6 +13,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", help="firmware TOML configuration")
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
     ap.add_argument("--quiet", action="store_true", help="no status line every 10 s")
+    ap.add_argument("--nmea0183", action="append", default=[], metavar="TARGET",
+                    help="NMEA 0183 output, repeatable: serial:/dev/ttyUSB0:38400, udp:HOST:PORT, file:PATH")
+    ap.add_argument("--n2k-interface", default=None, help="NMEA 2000 node's CAN interface: socketcan | virtual")
+    ap.add_argument("--n2k-channel", default=None, help="NMEA 2000 node's CAN channel, e.g. can1 (default: config)")
     args = ap.parse_args(argv)
 
     import cantools
@@ -58,10 +62,21 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"shipatt run: {bus.interface}:{bus.channel}, loop {cfg.rates.loop_hz:.0f} Hz, "
           f"filter {cfg.alignment.filter}; Ctrl-C to stop", file=sys.stderr, flush=True)
-    with CanPort(bus, receive_ids=codec.inbound_ids()) as port:
-        stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
-                         save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s)
+    try:
+        outputs = _outputs(cfg, codec, args)
+    except (ValueError, OSError) as exc:
+        print(f"shipatt run: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with CanPort(bus, receive_ids=codec.inbound_ids()) as port:
+            stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
+                             save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s,
+                             outputs=outputs or None)
+    finally:
+        outputs.close()
     log_events(fw.drain_events())
+    if outputs:
+        print(f"shipatt run: {outputs.summary()}", file=sys.stderr, flush=True)
     print(f"shipatt run: stopped after {stats.ticks} ticks; {fw.stats.imu_samples} IMU samples, "
           f"{fw.stats.master_sets} master sets, {fw.stats.outputs} outputs, overruns {stats.overruns}, "
           f"late ticks {stats.late_ticks}; final mode {fw.mode.name}; frame errors "
@@ -70,3 +85,28 @@ def main(argv: list[str] | None = None) -> int:
              if cal_path else ""),
           file=sys.stderr, flush=True)
     return 0
+
+
+def _outputs(cfg, codec, args):
+    """NMEA 0183 targets and the NMEA 2000 node (config plus command line); raises ValueError/OSError."""
+    import can
+
+    from drivers import outputs
+    from drivers.bus import BusConfig, BusConfigError, CanPort
+    from firmware_py.codec import Codec
+
+    n2 = cfg.nmea2000
+    interface = args.n2k_interface or n2.interface
+    port = None
+    if interface:
+        channel = args.n2k_channel or n2.channel
+        try:
+            port = CanPort(BusConfig(interface=interface, channel=channel, bitrate=n2.bitrate))
+        except (BusConfigError, can.CanError, OSError) as exc:
+            raise ValueError(f"NMEA 2000 port {interface}:{channel}: {exc}") from None
+    try:
+        return outputs.build(cfg, lambda: Codec(codec.db, cfg.ids or None), args.nmea0183, n2k_port=port)
+    except BaseException:
+        if port is not None:
+            port.close()
+        raise
