@@ -199,10 +199,11 @@ class Nmea2000Section:
         for key in _N2K_RATE_KEYS:
             _positive(where, key, getattr(self, key))
             _between(where, key, getattr(self, key), 0.0, n2k.MAX_RATE_HZ)
-        load = n2k.bus_load(self.rates_hz())
-        if load >= n2k.MAX_BUS_LOAD:
-            raise ConfigError(f"{where}: the PGN rates load the bus {100 * load:.1f} % of 250 kbit/s "
-                              f"(must stay under {100 * n2k.MAX_BUS_LOAD:.0f} %)")
+        from .n2k_node import NodeConfig   # the node's own checks (rates, bus load): one place
+        try:
+            NodeConfig.from_section(self)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
 
     def rates_hz(self) -> dict[int, float]:
         """PGN -> rate (Hz) of the cyclic PGNs."""

@@ -20,12 +20,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TYPE_CHECKING
 
 from . import fast_packet
 from . import n2k
 from .frames import SternStatus
 from .n2k import Name, ProductInfo
-from .solution import Solution
+
+if TYPE_CHECKING:       # config.py validates through NodeConfig: keep this free of the codec
+    from .solution import Solution
 
 US = 1_000_000
 CLAIM_SETTLE_US = 250_000           # J1939-81: wait this long after a claim before other traffic
