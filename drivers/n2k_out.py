@@ -17,6 +17,7 @@ from firmware_py.n2k_node import ClaimState, N2kNode
 from firmware_py.solution import Solution
 
 log = logging.getLogger(__name__)
+POLL_INTERVAL_US = 5_000     # the bus is polled at most this often (the host calls on every frame)
 
 
 class N2kTransport(Protocol):
@@ -95,6 +96,7 @@ class N2kOutput:
         self.address_file = address_file
         self._saved = saved
         self._started = False
+        self._next_poll = 0
 
     def _send(self, t_us: int, frames) -> None:
         for can_id, data in frames:
@@ -104,6 +106,9 @@ class N2kOutput:
         if not self._started:
             self._started = True
             self._send(t_us, self.node.start(t_us))
+        if t_us < self._next_poll:
+            return
+        self._next_poll = t_us + POLL_INTERVAL_US
         for _rx_t, can_id, data in self.transport.poll():
             self._send(t_us, self.node.on_frame(t_us, can_id, data))
         self._send(t_us, self.node.on_tick(t_us))
