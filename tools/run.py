@@ -133,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "the service uses it because can0 may come up after us; default 0: one try)")
     ap.add_argument("--selftest", action="store_true",
                     help="run `shipatt selftest` on the bus before the loop (results logged; the loop starts anyway)")
+    ap.add_argument("--nmea0183", action="append", default=[], metavar="TARGET",
+                    help="NMEA 0183 output, repeatable: serial:/dev/ttyUSB0:38400, udp:HOST:PORT, file:PATH")
+    ap.add_argument("--n2k-interface", default=None, help="NMEA 2000 node's CAN interface: socketcan | virtual")
+    ap.add_argument("--n2k-channel", default=None, help="NMEA 2000 node's CAN channel, e.g. can1 (default: config)")
     return ap
 
 
@@ -248,14 +252,25 @@ def _run(args) -> int:
                      fw.stats.imu_samples, fw.stats.master_sets, fw.stats.outputs,
                      sum(fw.stats.frame_errors.values()))
 
+    try:
+        outputs = _outputs(cfg, codec, args)
+    except (ValueError, OSError) as exc:
+        port.close()
+        log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
+        return exitcodes.CONFIG
     log.info("start bus=%s loop_hz=%g filter=%s config=%s calibration=%s", where, cfg.rates.loop_hz,
              cfg.alignment.filter, args.config or "defaults", cal_path or "none")
-    with port:
-        stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
-                         save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s,
-                         after_tick=after_tick)
-        heartbeat.stopping(f"stopping, {status_text(fw)}")
+    try:
+        with port:
+            stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
+                             save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s,
+                             outputs=outputs or None, after_tick=after_tick)
+            heartbeat.stopping(f"stopping, {status_text(fw)}")
+    finally:
+        outputs.close()
     log_events(fw.drain_events())
+    if outputs:
+        log.info("outputs %s", outputs.summary())
     log.info("%s", final_line(fw, stats, port.stats, cal_path))
     return exitcodes.BUS if bus_lost else exitcodes.OK
 
@@ -268,3 +283,28 @@ def _stopped(heartbeat) -> int:
     heartbeat.stopping("stopped while waiting for the bus")
     log.info("stopped while waiting for the bus")
     return exitcodes.OK
+
+
+def _outputs(cfg, codec, args):
+    """NMEA 0183 targets and the NMEA 2000 node (config plus command line); raises ValueError/OSError."""
+    import can
+
+    from drivers import outputs
+    from drivers.bus import BusConfig, BusConfigError, CanPort
+    from firmware_py.codec import Codec
+
+    n2 = cfg.nmea2000
+    interface = args.n2k_interface or n2.interface
+    port = None
+    if interface:
+        channel = args.n2k_channel or n2.channel
+        try:
+            port = CanPort(BusConfig(interface=interface, channel=channel, bitrate=n2.bitrate))
+        except (BusConfigError, can.CanError, OSError) as exc:
+            raise ValueError(f"NMEA 2000 port {interface}:{channel}: {exc}") from None
+    try:
+        return outputs.build(cfg, lambda: Codec(codec.db, cfg.ids or None), args.nmea0183, n2k_port=port)
+    except BaseException:
+        if port is not None:
+            port.close()
+        raise
