@@ -9,7 +9,6 @@ by the receiver (:class:`tools.listen.Receiver`), so what is scored is what goes
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass, field
@@ -52,6 +51,7 @@ class MatrixSpec:
     duration_s: float = 180.0
     converge_s: float = 60.0
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+    scheduler: str | None = None      # a Dask scheduler address; None: a LocalCluster of `jobs` workers
 
 
 @dataclass
@@ -209,23 +209,15 @@ def run_job(args: tuple) -> list[RunResult]:
 
 
 def run_matrix(spec: MatrixSpec, progress=None) -> tuple[list[RunResult], float]:
-    """Run every job on ``spec.jobs`` worker processes; returns (results, wall seconds)."""
+    """Run every job through :func:`tools.jobs.run_jobs` (``spec.jobs`` local workers or the cluster at
+    ``spec.scheduler``); returns (results, wall seconds)."""
     jobs = [(s, g, seed, spec.duration_s, spec.converge_s, spec.variants)
             for s in spec.scenarios for g in spec.grades for seed in spec.seeds]
+    from tools.jobs import run_jobs
     t0 = time.perf_counter()
     results: list[RunResult] = []
-    if spec.jobs <= 1:
-        for i, j in enumerate(jobs):
-            results += run_job(j)
-            if progress:
-                progress(i + 1, len(jobs))
-    else:
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        with ctx.Pool(spec.jobs) as pool:
-            for i, res in enumerate(pool.imap_unordered(run_job, jobs)):
-                results += res
-                if progress:
-                    progress(i + 1, len(jobs))
+    for res in run_jobs(run_job, jobs, workers=spec.jobs, scheduler=spec.scheduler, progress=progress):
+        results += res
     order = {(s, g, seed): i for i, (s, g, seed, *_r) in enumerate(jobs)}
     results.sort(key=lambda r: (order[(r.scenario, r.grade, r.seed)], r.variant))
     return results, time.perf_counter() - t0

@@ -32,7 +32,10 @@ def _accuracy(argv: list[str]) -> int:
     ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 3)")
     ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
     ap.add_argument("--converge", type=float, default=None, help="convergence window, s (default 60)")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    ap.add_argument("--jobs", "--workers", type=int, default=os.cpu_count() or 1,
+                    help="local worker processes (default: cores; 1: serial, in this process)")
+    ap.add_argument("--scheduler", default=None, metavar="ADDR",
+                    help="run the jobs on an existing Dask cluster, e.g. tcp://HOST:8786 (docs/batch.md)")
     ap.add_argument("--scenarios", default=None, help="comma-separated subset of scenarios")
     ap.add_argument("--grades", default=None, help="comma-separated subset of IMU grades")
     ap.add_argument("--variants", default=None,
@@ -46,7 +49,7 @@ def _accuracy(argv: list[str]) -> int:
     from bench import accuracy as acc
     from bench.common import command_line, machine_info, machine_markdown, write_section
 
-    spec = acc.MatrixSpec(jobs=max(1, args.jobs))
+    spec = acc.MatrixSpec(jobs=max(1, args.jobs), scheduler=args.scheduler)
     if args.quick:
         spec.scenarios = ("ship-ss5", "paper-vehicle-1")
         spec.grades = ("adis16470",)
@@ -77,7 +80,12 @@ def _accuracy(argv: list[str]) -> int:
     n_jobs = len(spec.scenarios) * len(spec.grades) * len(spec.seeds)
     print(f"bench accuracy: {n_jobs} simulated runs x {len(spec.variants)} variants (+ free inertial), "
           f"{spec.duration_s:.0f} s each, {spec.jobs} workers", flush=True)
-    results, wall = acc.run_matrix(spec, progress=lambda i, n: print(f"  {i}/{n} runs done", flush=True))
+    from tools.jobs import JobsError
+    try:
+        results, wall = acc.run_matrix(spec, progress=lambda i, n: print(f"  {i}/{n} runs done", flush=True))
+    except JobsError as exc:
+        print(f"shipatt bench accuracy: {exc}", file=sys.stderr)
+        return 2
     cs = acc.cells(results)
     free = {(c.scenario, c.grade): c for c in cs if c.variant == acc.FREE}
     plot_dir = out.parent / "bench" / "plots"

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "decode": ("tools.decode:main", "every DBC message of a candump log into its own CSV, with E2E/decoding failure counts"),
     "report": ("tools.report:main", "plots and summary (json, md) of a firmware output log, against truth if given"),
     "monitor": ("tools.monitor:main", "live terminal view of inbound/outbound data and the unit's health"),
+    "batch": ("tools.batch:main", "replay + decode + report summary of many logs (Dask cluster or local), one table"),
     "bench": ("tools.bench:main", "benchmarks: accuracy matrix (bench accuracy) and speed (bench speed)"),
     "config": ("tools.configtool:main", "print the default configuration or check a configuration file"),
 }

@@ -11,6 +11,7 @@ from firmware_py.attitude import wrap_pi
 AXES = ("roll", "pitch", "heading")
 REQUIREMENT_DEG = 0.5       # the paper's bound
 ANTENNA_DEG = 0.1           # what a satellite antenna needs
+PRODUCT_LIMIT_DEG = 0.2     # the product target (issue 5): max attitude error after convergence
 
 
 @dataclass

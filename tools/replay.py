@@ -14,9 +14,11 @@ from pathlib import Path
 class Progress:
     """A one-line progress bar on stderr (only when stderr is a terminal, or when forced)."""
 
-    def __init__(self, total: int, label: str, enabled: bool | None = None):
+    def __init__(self, total: int, label: str, enabled: bool | None = None, unit: str | None = None):
+        """``unit``: show "n/total unit" (e.g. "logs") instead of a frame rate."""
         self.total = max(total, 1)
         self.label = label
+        self.unit = unit
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.t0 = time.perf_counter()
 
@@ -25,8 +27,12 @@ class Progress:
             return
         frac = min(n / self.total, 1.0)
         bar = "#" * int(30 * frac)
-        rate = n / max(time.perf_counter() - self.t0, 1e-9)
-        sys.stderr.write(f"\r{self.label} [{bar:<30s}] {100 * frac:5.1f} % {rate:8.0f} frames/s")
+        if self.unit is None:
+            rate = n / max(time.perf_counter() - self.t0, 1e-9)
+            tail = f"{rate:8.0f} frames/s"
+        else:
+            tail = f"{n}/{self.total} {self.unit}"
+        sys.stderr.write(f"\r{self.label} [{bar:<30s}] {100 * frac:5.1f} % {tail}")
         sys.stderr.flush()
 
     def done(self, n: int) -> None:
