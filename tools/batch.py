@@ -216,10 +216,12 @@ def run_batch(logs: list[str], outdir: str, cfg, *, workers: int | None = None, 
         if not Path(log).is_file():
             rows[i] = LogRow(log, name, error=f"{log}: no such file")
         else:
-            jobs.append(LogJob(str(log), name, str(outdir), cfg, converge_s))
+            # absolute: a worker of a remote cluster does not share this process's directory
+            jobs.append(LogJob(os.path.abspath(log), name, os.path.abspath(outdir), cfg, converge_s))
             where.append(i)
     for i, row in zip(where, run_jobs(process_log, jobs, workers=workers, scheduler=scheduler,
                                       progress=progress)):
+        row.log = logs[i]       # the table names a log as it was given
         rows[i] = row
     write_tables(rows, outdir)
     return rows
