@@ -41,10 +41,11 @@ import can
 
 from drivers import netns
 from drivers.candump import LogFrame
+from firmware_py.config import BUS_INTERFACES
 
 log = logging.getLogger(__name__)
 
-INTERFACES = ("socketcan", "virtual", "udp_multicast")
+INTERFACES = BUS_INTERFACES   # the list lives with the configuration that validates it
 CAN_SFF_MASK = 0x7FF
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_ERR_MASK = 0x1FFFFFFF

@@ -44,236 +44,34 @@ start values (configuration or loaded calibration), attitude and velocity are co
 the current master set and P is re-initialized; ``healthy`` is False for that step and
 ``last_fault`` says why. Nothing raises out of the per-sample methods.
 
-Cost (pure Python, this machine): ``on_imu`` ~4.5 us, a filter step (predict + update, 31
+Parts (one module each): :mod:`~firmware_py.alignment_config` (configuration),
+:mod:`~firmware_py.imu_model` (IMU noise presets), :mod:`~firmware_py.state_blocks` (the state
+blocks, declared once), :mod:`~firmware_py.sensor_errors` (the fed-back parameters and the IMU
+compensation), :mod:`~firmware_py.stern_history` (the solution ring), :mod:`~firmware_py.alignment_types`
+(inputs and outputs); this module is the engine that drives them.
+
+Cost (pure Python, this machine): ``on_imu`` ~4.5 us, a filter step (predict + update, 37
 states) ~0.25 ms, ``attitude_at`` ~1.5 us, ``attitude_sigma`` cached per step.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from math import radians
+from dataclasses import replace
 
 import numpy as np
 
+from . import calibration as calmod
 from . import kalman
 from . import measurements as meas
+from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # noqa: F401 (re-exported)
+                               AlignmentConfig)
+from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
 from .error_model import ErrorModel, ModelParams, StateLayout
-from .strapdown import (Strapdown, euler2q, gravity, q2euler, qconj, qmul, qnlerp, qnormalize, qrot,
-                        qrot_t, rv2q)
-
-_DEG_H = math.pi / 180.0 / 3600.0          # deg/h -> rad/s
-_ARW = math.pi / 180.0 / 60.0              # deg/sqrt(h) -> rad/sqrt(s)
-_VRW = 1.0 / 60.0                          # m/s/sqrt(h) -> m/s/sqrt(s)
-_UG = 9.80665e-6                           # micro-g -> m/s^2
-
-
-@dataclass(frozen=True)
-class ImuNoise:
-    """Stern IMU error parameters (SI units)."""
-    gyro_arw: float                 # rad/sqrt(s)
-    accel_vrw: float                # m/s/sqrt(s)
-    gyro_bias_instability: float    # rad/s (used as the Markov steady-state sigma)
-    gyro_tau: float                 # s
-    accel_bias_instability: float   # m/s^2
-    accel_tau: float                # s
-    gyro_bias_sigma: float          # rad/s, initial (turn-on) bias uncertainty
-    accel_bias_sigma: float         # m/s^2, initial bias uncertainty
-    gyro_scale_sigma: float = 1e-3          # scale-factor error, fraction
-    gyro_misalign_sigma: float = radians(0.05)   # symmetric axis misalignment, rad
-    accel_scale_sigma: float = 1e-3              # accelerometer scale-factor error, fraction
-    accel_misalign_sigma: float = radians(0.035)  # accelerometer symmetric misalignment, rad
-
-    def __post_init__(self):
-        for k in ("gyro_arw", "accel_vrw", "gyro_bias_instability", "accel_bias_instability",
-                  "gyro_bias_sigma", "accel_bias_sigma", "gyro_scale_sigma",
-                  "gyro_misalign_sigma", "accel_scale_sigma", "accel_misalign_sigma"):
-            v = getattr(self, k)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"ImuNoise.{k} must be finite and >= 0, got {v!r}")
-        for k in ("gyro_tau", "accel_tau"):
-            v = getattr(self, k)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"ImuNoise.{k} must be finite and > 0 s, got {v!r}")
-
-    # Datasheet typicals (in-run bias stability, ARW, VRW; Analog Devices ADIS16465/ADIS16470
-    # data sheets). Turn-on sigmas and correlation times are assumptions, the same as the
-    # scenario simulator's (tools/sim/sensors.py) so the filter is tuned for what is simulated.
-    @classmethod
-    def adis16465(cls) -> "ImuNoise":
-        return cls(0.15 * _ARW, 0.012 * _VRW, 2.0 * _DEG_H, 300.0, 3.6 * _UG, 300.0,
-                   radians(0.05), 2e-3 * 9.80665, 1e-3, radians(0.05),
-                   accel_scale_sigma=1e-3, accel_misalign_sigma=radians(0.035))
-
-    @classmethod
-    def adis16470(cls) -> "ImuNoise":
-        return cls(0.34 * _ARW, 0.037 * _VRW, 8.0 * _DEG_H, 300.0, 13.0 * _UG, 300.0,
-                   radians(0.2), 5e-3 * 9.80665, 3e-3, radians(0.1),
-                   accel_scale_sigma=3e-3, accel_misalign_sigma=radians(0.1))
-
-    @classmethod
-    def consumer(cls) -> "ImuNoise":
-        # generic consumer MEMS (assumed values)
-        return cls(0.8 * _ARW, 0.1 * _VRW, 20.0 * _DEG_H, 100.0, 100.0 * _UG, 100.0,
-                   radians(1.0), 30e-3 * 9.80665, 1e-2, radians(0.5),
-                   accel_scale_sigma=1e-2, accel_misalign_sigma=radians(0.5))
-
-
-def _default_imu() -> ImuNoise:
-    return ImuNoise.adis16470()
-
-
-@dataclass
-class AlignmentConfig:
-    filter: str = "robust"                 # "robust" | "paper" | "kf"
-    h_variant: str = "full"                # "full" (lever-arm column) | "paper" (literal eq. (8))
-    rate_source: str = "master"            # angular rate for lever-arm compensation
-    lever_arm: tuple = (0.0, -24.0, 0.0)   # initial r, master body frame RFU, m
-    lever_arm_sigma: float = 1.0           # m
-    mounting: tuple = (0.0, 0.0, 0.0)      # stern w.r.t. master body (roll, pitch, heading), rad
-    mounting_sigma: float = radians(1.0)
-    estimate_lever_arm: bool = True
-    estimate_mounting: bool = True
-    estimate_delay: bool = True
-    estimate_flexure: bool = True
-    estimate_gyro_scale: bool = True       # gyro scale factors + misalignment (6 states)
-    # accelerometer scale factors + misalignment (6 states). Off here (a bias-only accelerometer,
-    # right for an ideal-scale sensor and a little faster to converge); the firmware configuration
-    # (config.AlignmentSection) turns it on: with the ADIS parts' 0.1-0.3 % / 0.1 deg it removes a
-    # steady tilt error the bias-only model makes and claims is right
-    estimate_accel_scale: bool = False
-    update_period_s: float = 0.1           # filter step; master sets in between are skipped
-    velocity_matching: bool = True         # False: attitude matching only (velocity rows carry
-                                           # no information: R_vel = 1e8 m^2/s^2), for studies
-    imu: ImuNoise = field(default_factory=_default_imu)
-    master_vel_sigma: float = 0.02         # m/s, per axis
-    master_att_sigma: float = radians(0.005)       # roll/pitch, rad
-    master_heading_sigma: float = radians(0.005)   # rad
-    delay: float = 0.0                     # initial master delay estimate, s
-    delay_sigma: float = 0.02              # s
-    flexure_sigma: float = radians(1.5 / 60.0)  # rad, per axis (dynamic part)
-    flexure_beta: float = 2.146 / 8.0      # rad/s (correlation time ~8 s)
-    init_vel_sigma: float = 0.1            # m/s, beyond the lever-arm uncertainty
-    bias_model_tau_s: float = 3600.0       # filter's Markov tau for eps/nabla (>= the IMU's)
-    sage_husa_b: float = 0.98              # fading factor b (paper and robust)
-    sage_husa_k0: int = 0                  # paper: first k of d_k (0 = literal, d_0 = 1)
-    r_floor: float = 0.1                   # robust: adapted R bounds (ratio to nominal)
-    r_ceiling: float = 100.0
-    gate_prob: float = 0.9999              # robust: chi-square gate probability per group
-    max_master_age_s: float = 0.5          # master older than this (vs the stern) is skipped
-    max_extrapolation_s: float = 0.05      # master newer than the stern by up to this is ok
-    history: int = 512                     # stern solution samples kept for interpolation
-
-    def __post_init__(self):
-        def bad(name, why):
-            raise ValueError(f"AlignmentConfig.{name}: {why} (got {getattr(self, name)!r})")
-        if self.filter not in kalman.FILTERS:
-            bad("filter", f"must be one of {kalman.FILTERS}")
-        if self.h_variant not in meas.H_VARIANTS:
-            bad("h_variant", f"must be one of {meas.H_VARIANTS}")
-        if self.rate_source not in ("master", "stern"):
-            bad("rate_source", "must be 'master' or 'stern'")
-        for name in ("lever_arm", "mounting"):
-            v = tuple(float(x) for x in getattr(self, name))
-            if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                bad(name, "must be 3 finite numbers")
-            setattr(self, name, v)
-        if max(abs(x) for x in self.lever_arm) > 500.0:
-            bad("lever_arm", "components must be within +-500 m")
-        for name in ("lever_arm_sigma", "mounting_sigma", "update_period_s", "master_vel_sigma",
-                     "master_att_sigma", "master_heading_sigma", "delay_sigma", "flexure_sigma",
-                     "flexure_beta", "init_vel_sigma", "max_master_age_s", "r_ceiling",
-                     "bias_model_tau_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
-                bad(name, "must be a finite number > 0")
-        if not 0.005 <= self.update_period_s <= 2.0:
-            bad("update_period_s", "must be within [0.005, 2] s")
-        if not 0.0 < self.sage_husa_b < 1.0:
-            bad("sage_husa_b", "must be in (0, 1)")
-        if not (isinstance(self.sage_husa_k0, int) and self.sage_husa_k0 >= 0):
-            bad("sage_husa_k0", "must be an integer >= 0")
-        if not 0.0 < self.r_floor <= 1.0 <= self.r_ceiling:
-            bad("r_floor", "need 0 < r_floor <= 1 <= r_ceiling")
-        if not 0.5 < self.gate_prob < 1.0:
-            bad("gate_prob", "must be in (0.5, 1)")
-        if not math.isfinite(self.delay) or abs(self.delay) > 1.0:
-            bad("delay", "must be within +-1 s")
-        if not 0.0 <= self.max_extrapolation_s <= 0.5:
-            bad("max_extrapolation_s", "must be within [0, 0.5] s")
-        if int(self.history) < 16:
-            bad("history", "must be >= 16")
-        if not isinstance(self.imu, ImuNoise):
-            bad("imu", "must be an ImuNoise")
-
-
-    @classmethod
-    def from_firmware(cls, a, rates) -> "AlignmentConfig":
-        """From :class:`firmware_py.config.AlignmentSection` and ``RatesSection``."""
-        presets = {"adis16465": ImuNoise.adis16465, "adis16470": ImuNoise.adis16470,
-                   "consumer": ImuNoise.consumer}
-        return cls(filter=a.filter, h_variant=a.h_variant, rate_source=a.rate_source,
-                   lever_arm=tuple(a.lever_arm_m), lever_arm_sigma=a.lever_arm_sigma_m,
-                   mounting=tuple(a.mounting_rad), mounting_sigma=radians(a.mounting_sigma_deg),
-                   estimate_lever_arm=a.estimate_lever_arm, estimate_mounting=a.estimate_mounting,
-                   estimate_delay=a.estimate_delay, estimate_flexure=a.estimate_flexure,
-                   estimate_gyro_scale=a.estimate_gyro_scale,
-                   estimate_accel_scale=a.estimate_accel_scale,
-                   update_period_s=1.0 / rates.filter_hz, imu=presets[a.imu_grade](),
-                   master_vel_sigma=a.master_vel_sigma_mps,
-                   master_att_sigma=radians(a.master_att_sigma_deg),
-                   master_heading_sigma=radians(a.master_heading_sigma_deg),
-                   delay=a.delay_s, delay_sigma=a.delay_sigma_s,
-                   flexure_sigma=radians(a.flexure_sigma_arcmin / 60.0),
-                   # 2nd-order Markov: beta = 2.146 / correlation time
-                   flexure_beta=2.146 / a.flexure_tau_s)
-
-
-@dataclass(slots=True)
-class MasterMeasurement:
-    tov_us: int                 # time of validity, us
-    vel_enu: tuple              # m/s
-    roll: float                 # rad
-    pitch: float
-    heading: float
-    rate_body: tuple | None     # master body rate w_ib^m, rad/s (RFU); None: use the stern gyro
-    vel_sigma: float | None = None
-    att_sigma: float | None = None
-    heading_sigma: float | None = None
-
-
-@dataclass(slots=True)
-class UpdateResult:
-    t_us: int                   # comparison instant (tov - delay estimate)
-    innovation: tuple           # (vE, vN, vU, att x, y, z): m/s, rad
-    nis_vel: float
-    nis_att: float
-    accepted_vel: bool
-    accepted_att: bool
-    r_ratio: tuple              # adapted R / nominal R per channel
-    healthy: bool
-
-    @property
-    def accepted(self) -> bool:
-        return self.accepted_vel and self.accepted_att
-
-
-@dataclass(slots=True)
-class Estimates:
-    gyro_bias: tuple            # rad/s, body
-    accel_bias: tuple           # m/s^2, body
-    lever_arm: tuple            # m, master body
-    mounting: tuple             # (roll, pitch, heading), rad
-    delay: float                # s
-    nis_vel: float
-    nis_att: float
-    r_ratio_vel: float          # mean adapted/nominal R ratio of the 3 velocity channels
-    r_ratio_att: float
-    rejected_updates: int       # measurement groups rejected by the chi-square gate
-    updates: int
-    faults: int
-    r_ratio: tuple = (1.0,) * 6 # per channel
-    gyro_scale: tuple = (0.0,) * 6   # s_x, s_y, s_z, m_xy, m_xz, m_yz
-    accel_scale: tuple = (0.0,) * 6  # the same for the accelerometers
+from .imu_model import IMU_GRADES, IMU_PRESETS, ImuNoise  # noqa: F401 (re-exported)
+from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
+from .sensor_errors import SensorErrors, compensate
+from .stern_history import RATE_AVG, SternHistory
+from .strapdown import Strapdown, gravity
 
 
 def _fin3(v) -> bool:
@@ -286,9 +84,7 @@ class TransferAlignment:
 
     def __init__(self, config: AlignmentConfig | None = None):
         self.cfg = cfg = config if config is not None else AlignmentConfig()
-        self.layout = StateLayout.build(cfg.estimate_lever_arm, cfg.estimate_mounting,
-                                        cfg.estimate_delay, cfg.estimate_flexure,
-                                        cfg.estimate_gyro_scale, cfg.estimate_accel_scale)
+        self.layout = StateLayout.from_config(cfg)
         imu = cfg.imu
         # eps/nabla carry the residual turn-on bias (a constant) plus the Markov instability: a
         # model that decays the whole state with the instability's tau would tell the filter the
@@ -303,7 +99,8 @@ class TransferAlignment:
             cfg.flexure_sigma, cfg.flexure_beta))
         self._H = np.zeros((meas.N_MEAS, self.layout.n))
         self._period_us = int(round(cfg.update_period_s * 1e6))
-        self._hn = int(cfg.history)
+        self._offer_tol_us = (None if cfg.master_period_s is None
+                              else int(round(cfg.master_period_s * 1e6)) // 2)
         self.nav: Strapdown | None = None
         self.kf = None
         self._started = False
@@ -311,51 +108,43 @@ class TransferAlignment:
         self.last_fault = ""
         self._faults = 0
         self._updates = 0
-        self._last_result: UpdateResult | None = None
-        self._lever = cfg.lever_arm
-        self._q_ms = euler2q(*cfg.mounting)
-        self._delay = float(cfg.delay)
-        self._bg = (0.0, 0.0, 0.0)
-        self._ba = (0.0, 0.0, 0.0)
-        self._gs = (0.0,) * 6            # gyro s_x, s_y, s_z, m_xy, m_xz, m_yz
-        self._as = (0.0,) * 6            # accelerometer, the same order
+        self._last_update: UpdateResult | None = None
+        # the fed-back parameters (biases, scale/misalignment, lever arm, mounting, delay)
+        self.errors = SensorErrors.initial(cfg.lever_arm, cfg.mounting, cfg.delay)
         self._limits = None
         self._sigma_cache = None
+        self.offered = False          # the last on_master set passed rule (1) of _due
 
     # ------------------------------------------------------------------ start / priors
     def start(self, t_us: int, master: MasterMeasurement, lat: float, lon: float,
               h: float) -> None:
         """Coarse alignment: attitude from master x mounting, velocity from master + lever arm."""
         if not self._started:
-            # parameters of the safe state a fault returns to (configured or loaded calibration)
-            self._init_params = (self._bg, self._ba, self._lever, self._q_ms, self._delay,
-                                 self._gs, self._as)
+            # the safe state a fault returns to (configuration or loaded calibration)
+            self._init_errors = self.errors
+        e = self.errors
         q_nm = euler2q(float(master.roll), float(master.pitch), float(master.heading))
-        q_ns = qnormalize(qmul(q_nm, self._q_ms))
-        self._q_ms0 = self._q_ms
+        q_ns = qnormalize(qmul(q_nm, e.q_ms))
+        self._q_ms0 = e.q_ms
         rb = master.rate_body
         w_m = self._omega_nb(q_nm, tuple(float(c) for c in rb) if rb is not None else (0.0, 0.0, 0.0), lat)
-        vl = meas.lever_arm_velocity(q_nm, w_m, self._lever)
+        vl = meas.lever_arm_velocity(q_nm, w_m, e.lever_arm)
         v0 = tuple(float(a) + b for a, b in zip(master.vel_enu, vl))
         self.nav = Strapdown(float(lat), float(lon), float(h), q_ns, v0)
         self.nav.last_fn = (0.0, 0.0, gravity(float(lat), float(h)))   # until the first step
         self._t_imu = int(t_us)
         self._dt_imu = 0.005
-        self._t_filter = int(master.tov_us) - int(round(self._delay * 1e6))
+        self._t_filter = int(master.tov_us) - int(round(e.delay * 1e6))
         self._last_tov = None
         self._prev_tov = None
+        self._offered_tov = int(master.tov_us)
         self._m_dt_us = self._period_us
-        self._w = qrot_t(self._q_ms, w_m)                 # stern body rate, until the IMU speaks
-        self._ht = [0] * self._hn
-        self._hq = [None] * self._hn
-        self._hv = [None] * self._hn
-        self._hw = [None] * self._hn
-        self._hcum = [None] * self._hn
+        self._w = qrot_t(e.q_ms, w_m)                 # stern body rate, until the IMU speaks
+        self.hist = SternHistory(self.cfg.history)
         self._wsum = [0.0, 0.0, 0.0]
         self._cum_prev = None
-        self._hi = -1
-        self._hc = 0
-        self._push(self._t_imu)
+        fs = self.nav.fn_sum
+        self.hist.push(self._t_imu, self.nav.q, self.nav.v, self._w, (0.0, 0.0, 0.0, fs[0], fs[1], fs[2]))
         self._reset_filter()
         self._started = True
 
@@ -366,47 +155,30 @@ class TransferAlignment:
         corrections (biases, mounting) into the solution before the check trips.
         """
         self._fault(why)
-        (self._bg, self._ba, self._lever, self._q_ms, self._delay, self._gs,
-         self._as) = self._init_params
+        self.errors = self._init_errors
         nav = self.nav
         self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
 
     def _initial_P(self) -> np.ndarray:
         cfg, L = self.cfg, self.layout
-        imu = cfg.imu
         P = np.zeros((L.n, L.n))
-        c_ns = self._c(self.nav.q)
-        P[L.dv, L.dv] = np.eye(3) * (cfg.init_vel_sigma ** 2 + (0.3 * cfg.lever_arm_sigma) ** 2)
-        s_att = np.diag([cfg.master_att_sigma ** 2, cfg.master_att_sigma ** 2,
-                         cfg.master_heading_sigma ** 2])
-        # phi0 = C_ns (mu + theta0) + master error: the initial attitude *is* master x mounting,
-        # so phi starts fully correlated with the mounting and flexure errors
+        for b, s in L.blocks:
+            P[s, s] = np.diag(b.variance(cfg))
+        # coupling: phi0 = C_ns (mu + theta0) + master error. The initial attitude *is* master x
+        # mounting, so phi starts fully correlated with the mounting and flexure errors (the
+        # mounting part of phi's variance is there even when mu is not estimated)
+        c_ns = q2dcm(self.nav.q)
         p_mu = np.eye(3) * cfg.mounting_sigma ** 2
         p_th = np.eye(3) * cfg.flexure_sigma ** 2
-        p_phi = s_att + c_ns @ p_mu @ c_ns.T
+        p_phi = P[L.phi, L.phi] + c_ns @ p_mu @ c_ns.T
         if L.flex is not None:
             p_phi = p_phi + c_ns @ p_th @ c_ns.T
-            P[L.flex, L.flex] = p_th
-            P[L.flex_rate, L.flex_rate] = np.eye(3) * (cfg.flexure_sigma * cfg.flexure_beta) ** 2
             P[L.phi, L.flex] = c_ns @ p_th
             P[L.flex, L.phi] = (c_ns @ p_th).T
         P[L.phi, L.phi] = p_phi
         if L.mount is not None:
-            P[L.mount, L.mount] = p_mu
             P[L.phi, L.mount] = c_ns @ p_mu
             P[L.mount, L.phi] = (c_ns @ p_mu).T
-        P[L.eps, L.eps] = np.eye(3) * imu.gyro_bias_sigma ** 2
-        P[L.nabla, L.nabla] = np.eye(3) * imu.accel_bias_sigma ** 2
-        if L.lever is not None:
-            P[L.lever, L.lever] = np.eye(3) * cfg.lever_arm_sigma ** 2
-        if L.delay is not None:
-            P[L.delay, L.delay] = cfg.delay_sigma ** 2
-        if L.gscale is not None:
-            P[L.gscale, L.gscale] = np.diag([imu.gyro_scale_sigma ** 2] * 3
-                                            + [imu.gyro_misalign_sigma ** 2] * 3)
-        if L.ascale is not None:
-            P[L.ascale, L.ascale] = np.diag([imu.accel_scale_sigma ** 2] * 3
-                                            + [imu.accel_misalign_sigma ** 2] * 3)
         # mu and theta are both taken out of phi's variance only through the correlation; add a
         # small independent floor so P0 is strictly positive definite
         P += np.eye(L.n) * 1e-14
@@ -430,17 +202,7 @@ class TransferAlignment:
         dt = (t_us - self._t_imu) * 1e-6
         if dt <= 0.0:
             return
-        bg, ba = self._bg, self._ba
-        # float(): numpy scalars would make every later operation ~5x slower
-        ux, uy, uz = float(gyro[0]) - bg[0], float(gyro[1]) - bg[1], float(gyro[2]) - bg[2]
-        sx, sy, sz, mxy, mxz, myz = self._gs      # w = (I + S)^-1 u ~ (I - S) u
-        wx = ux - (sx * ux + mxy * uy + mxz * uz)
-        wy = uy - (mxy * ux + sy * uy + myz * uz)
-        wz = uz - (mxz * ux + myz * uy + sz * uz)
-        fx, fy, fz = float(accel[0]) - ba[0], float(accel[1]) - ba[1], float(accel[2]) - ba[2]
-        sx, sy, sz, mxy, mxz, myz = self._as      # f = (I + S_a)^-1 u ~ (I - S_a) u
-        fx, fy, fz = (fx - (sx * fx + mxy * fy + mxz * fz), fy - (mxy * fx + sy * fy + myz * fz),
-                      fz - (mxz * fx + myz * fy + sz * fz))
+        wx, wy, wz, fx, fy, fz = compensate(self.errors, gyro, accel)
         if not ((wx + wy + wz + fx + fy + fz) - (wx + wy + wz + fx + fy + fz) == 0.0):
             self._fault("non-finite IMU sample skipped")
             self._t_imu = t_us
@@ -451,35 +213,13 @@ class TransferAlignment:
         nav.update(wx * dt, wy * dt, wz * dt, fx * dt, fy * dt, fz * dt, dt)
         self._t_imu = t_us
         self._dt_imu = dt
-        self._w = (wx, wy, wz)
+        self._w = w = (wx, wy, wz)
         ws = self._wsum                      # cumulative: means over any interval by differences
         ws[0] += wx * dt
         ws[1] += wy * dt
         ws[2] += wz * dt
         fs = nav.fn_sum
-        # history ring (times, attitude, velocity, body rate)
-        i = self._hi + 1
-        if i == self._hn:
-            i = 0
-        self._hi = i
-        self._ht[i] = t_us
-        self._hq[i] = nav.q
-        self._hv[i] = nav.v
-        self._hw[i] = self._w
-        self._hcum[i] = (ws[0], ws[1], ws[2], fs[0], fs[1], fs[2])
-        if self._hc < self._hn:
-            self._hc += 1
-
-    def _push(self, t_us: int) -> None:
-        i = (self._hi + 1) % self._hn
-        self._hi = i
-        self._ht[i] = t_us
-        self._hq[i] = self.nav.q
-        self._hv[i] = self.nav.v
-        self._hw[i] = self._w
-        fs = self.nav.fn_sum
-        self._hcum[i] = (self._wsum[0], self._wsum[1], self._wsum[2], fs[0], fs[1], fs[2])
-        self._hc = min(self._hc + 1, self._hn)
+        self.hist.push(t_us, nav.q, nav.v, w, (ws[0], ws[1], ws[2], fs[0], fs[1], fs[2]))
 
     def on_position(self, lat: float, lon: float, h: float) -> None:
         """Master position for the Earth model (the stern's own position is not observable)."""
@@ -502,6 +242,10 @@ class TransferAlignment:
         """Bias-corrected stern body rate of the last IMU sample (rad/s)."""
         return self._w if self.nav is not None else (0.0, 0.0, 0.0)
 
+    def solution(self, t_us: int) -> Solution:
+        """Attitude at ``t_us``, body rate, 1-sigma and health in one snapshot (for outputs)."""
+        return Solution(self.attitude_at(t_us), self.rate_body(), self.attitude_sigma(), self.healthy)
+
     def attitude_sigma(self) -> tuple[float, float, float]:
         """1-sigma (roll, pitch, heading) of the stern attitude from the phi covariance (rad)."""
         if self.kf is None:
@@ -510,7 +254,7 @@ class TransferAlignment:
         key = (self._updates, self._faults, id(self.kf))
         if self._sigma_cache is None or self._sigma_cache[0] != key:
             L = self.layout
-            J = self._euler_jacobian(self.nav.q)
+            J = euler_jacobian(self.nav.q)
             d = np.diag(J @ self.kf.P[L.phi, L.phi] @ J.T)
             eps2 = float(np.mean(np.diag(self.kf.P)[L.eps]))
             self._sigma_cache = (key, tuple(float(max(x, 0.0)) for x in d), eps2)
@@ -521,76 +265,53 @@ class TransferAlignment:
         grow = self.cfg.imu.gyro_arw ** 2 * t + eps2 * t * t
         return tuple(math.sqrt(v + grow) for v in var)
 
-    @staticmethod
-    def _euler_jacobian(q) -> np.ndarray:
-        """d(roll, pitch, heading)/d(phi) for C_true = (I + [phi x]) C (numeric, 1e-6 rad)."""
-        e0 = np.array(q2euler(q))
-        J = np.empty((3, 3))
-        for k in range(3):
-            v = [0.0, 0.0, 0.0]
-            v[k] = 1e-6
-            e1 = np.array(q2euler(qmul(rv2q(*v), q)))
-            d = e1 - e0
-            d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
-            d[0] = (d[0] + math.pi) % (2 * math.pi) - math.pi
-            J[:, k] = d / 1e-6
-        return J
-
     def estimates(self) -> Estimates:
-        r = self._last_result
+        r = self._last_update
         ratio = r.r_ratio if r is not None else (1.0,) * 6
         rej = getattr(self.kf, "rejected", 0) if self.kf is not None else 0
-        return Estimates(self._bg, self._ba, self._lever, q2euler(self._q_ms),
-                         self._delay, r.nis_vel if r else float("nan"),
+        e = self.errors
+        return Estimates(e.gyro_bias, e.accel_bias, e.lever_arm, e.mounting,
+                         e.delay, r.nis_vel if r else float("nan"),
                          r.nis_att if r else float("nan"), sum(ratio[:3]) / 3.0,
                          sum(ratio[3:]) / 3.0, rej, self._updates, self._faults, tuple(ratio),
-                         self._gs, self._as)
+                         e.gyro_scale, e.accel_scale)
 
     def calibration(self) -> dict:
-        """Warm-start values: mounting (rad), lever arm (m), biases, delay (s)."""
-        r, p, h = q2euler(self._q_ms)
-        # the accelerometer scale estimate is not in the persisted format
-        # (firmware_py.calibration.FIELDS): a warm start re-learns it from its prior
-        return {"mounting": (r, p, (h + math.pi) % (2 * math.pi) - math.pi),
-                "lever_arm": tuple(self._lever), "gyro_bias": tuple(self._bg),
-                "accel_bias": tuple(self._ba), "delay": self._delay,
-                "gyro_scale": tuple(self._gs)}
+        """Warm-start values (firmware_py.calibration.FIELDS): mounting (rad), lever arm (m),
+        biases, delay (s), gyro scale."""
+        return self.errors.to_calibration()
 
     def load_calibration(self, d: dict) -> None:
-        """Apply a :meth:`calibration` dict (before :meth:`start`; priors keep their sigmas)."""
-        def vec(name, default):
-            v = tuple(float(x) for x in d.get(name, default))
-            if len(v) != 3 or not all(math.isfinite(x) for x in v):
-                raise ValueError(f"calibration {name!r} must be 3 finite numbers")
-            return v
-        self._q_ms = euler2q(*vec("mounting", q2euler(self._q_ms)))
-        self._lever = vec("lever_arm", self._lever)
-        self._bg = vec("gyro_bias", self._bg)
-        self._ba = vec("accel_bias", self._ba)
-        gs = tuple(float(x) for x in d.get("gyro_scale", self._gs))
-        if len(gs) != 6 or not all(math.isfinite(x) and abs(x) < 0.1 for x in gs):
-            raise ValueError("calibration 'gyro_scale' must be 6 finite numbers below 0.1")
-        self._gs = gs
-        acs = tuple(float(x) for x in d.get("accel_scale", self._as))
-        if len(acs) != 6 or not all(math.isfinite(x) and abs(x) < 0.1 for x in acs):
-            raise ValueError("calibration 'accel_scale' must be 6 finite numbers below 0.1")
-        self._as = acs
-        dl = float(d.get("delay", self._delay))
-        if not math.isfinite(dl) or abs(dl) > 1.0:
-            raise ValueError("calibration 'delay' must be within +-1 s")
-        self._delay = dl
+        """Apply a :meth:`calibration` dict, or part of one (before :meth:`start`; priors keep
+        their sigmas). Validated by :func:`firmware_py.calibration.validate` (CalibrationError,
+        a ValueError, when unusable)."""
+        self.errors = self.errors.with_calibration(calmod.validate(d, partial=True))
 
     # ------------------------------------------------------------------ filter step
-    def on_master(self, m: MasterMeasurement) -> UpdateResult | None:
-        if not self._started:
-            return None
-        # skip sets until a filter period has passed; the tolerance is below half the master
-        # interval so the update rate is the configured one, not one master set early
-        if self._prev_tov is not None and m.tov_us > self._prev_tov:
-            self._m_dt_us = m.tov_us - self._prev_tov
-        self._prev_tov = m.tov_us
+    def _due(self, tov_us: int) -> bool:
+        """The one filter-period throttle: is master set ``tov_us`` due for a filter step?
+
+        Two rules, both about the update rate being the configured one and not one master set
+        early. (1) With ``master_period_s`` configured (the firmware does), a set is *offered*
+        only a filter period (less half a nominal master period) after the last set offered or
+        the start; sets in between are skipped before anything else sees them. (2) An offered set
+        runs a step when a filter period has passed since the last *step*, with a tolerance below
+        half the measured interval between offered sets.
+        """
+        self.offered = False
+        if self._offer_tol_us is not None:
+            if tov_us - self._offered_tov < self._period_us - self._offer_tol_us:
+                return False
+            self._offered_tov = tov_us
+        self.offered = True
+        if self._prev_tov is not None and tov_us > self._prev_tov:
+            self._m_dt_us = tov_us - self._prev_tov
+        self._prev_tov = tov_us
         tol = min(self._period_us // 5, self._m_dt_us // 2)
-        if self._last_tov is not None and m.tov_us - self._last_tov < self._period_us - tol:
+        return self._last_tov is None or tov_us - self._last_tov >= self._period_us - tol
+
+    def on_master(self, m: MasterMeasurement) -> UpdateResult | None:
+        if not self._started or not self._due(m.tov_us):
             return None
         try:
             return self._step(m)
@@ -606,14 +327,6 @@ class TransferAlignment:
         self.last_fault = why
         self._faults += 1
 
-    @staticmethod
-    def _c(q) -> np.ndarray:
-        w, x, y, z = q
-        return np.array([
-            [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
-
     def _omega_nb(self, q_nb, w_ib, lat=None) -> tuple[float, float, float]:
         """Body rate relative to the nav frame: w_ib - C_bn w_in."""
         if self.nav is not None:
@@ -624,62 +337,17 @@ class TransferAlignment:
         a = qrot_t(q_nb, w_in)
         return (w_ib[0] - a[0], w_ib[1] - a[1], w_ib[2] - a[2])
 
-    def _interp(self, t: int):
-        """Stern (q, v, w) at time t from the history; None when outside it."""
-        n, hn = self._hc, self._hn
-        i = self._hi
-        ht = self._ht
-        if t >= ht[i]:
-            dt = (t - ht[i]) * 1e-6
-            if dt > self.cfg.max_extrapolation_s:
-                return None
-            w = self._hw[i]
-            q = qmul(self._hq[i], rv2q(w[0] * dt, w[1] * dt, w[2] * dt))
-            c = self._hcum[i]
-            return q, self._hv[i], w, (c[0] + w[0] * dt, c[1] + w[1] * dt, c[2] + w[2] * dt,
-                                       c[3], c[4], c[5])
-        for _ in range(n - 1):
-            j = i - 1 if i > 0 else hn - 1
-            if ht[j] <= t:
-                f = (t - ht[j]) / (ht[i] - ht[j])
-                v0, v1 = self._hv[j], self._hv[i]
-                g = 1.0 - f
-                v = (g * v0[0] + f * v1[0], g * v0[1] + f * v1[1], g * v0[2] + f * v1[2])
-                c0, c1 = self._hcum[j], self._hcum[i]
-                c = tuple(g * a + f * b for a, b in zip(c0, c1))
-                return qnlerp(self._hq[j], self._hq[i], f), v, self._mean_rate(i), c
-            i = j
-        return None
-
-    _RATE_AVG = 8   # stern-rate samples averaged around the comparison instant (noise / sqrt 8)
-
-    def _mean_rate(self, i: int) -> tuple[float, float, float]:
-        """Mean stern body rate of up to _RATE_AVG history entries centred on index i."""
-        hn, n = self._hn, min(self._RATE_AVG, self._hc)
-        # newest index allowed: do not run past the newest sample
-        ahead = (self._hi - i) % hn
-        k = (i + min(n // 2, ahead)) % hn
-        n = min(n, self._hc - (self._hi - k) % hn)    # never walk past the oldest entry
-        sx = sy = sz = 0.0
-        for _ in range(n):
-            w = self._hw[k]
-            sx += w[0]
-            sy += w[1]
-            sz += w[2]
-            k = k - 1 if k > 0 else hn - 1
-        return (sx / n, sy / n, sz / n)
-
     def _step(self, m: MasterMeasurement) -> UpdateResult | None:
-        cfg, L, nav = self.cfg, self.layout, self.nav
-        t_eval = int(m.tov_us) - int(round(self._delay * 1e6))
+        cfg, L, nav, e = self.cfg, self.layout, self.nav, self.errors
+        t_eval = int(m.tov_us) - int(round(e.delay * 1e6))
         if (self._t_imu - t_eval) * 1e-6 > cfg.max_master_age_s:
             return None
         # a comparison instant ahead of the stern solution (a wrong delay estimate, or a master
         # clock ahead) is clamped rather than skipped: skipping would freeze the delay estimate
-        t_max = self._ht[self._hi] + int(cfg.max_extrapolation_s * 1e6)
+        t_max = self.hist.newest_t + int(cfg.max_extrapolation_s * 1e6)
         if t_eval > t_max:
             t_eval = t_max
-        st = self._interp(t_eval)
+        st = self.hist.at(t_eval, cfg.max_extrapolation_s)
         if st is None:
             return None
         dt = (t_eval - self._t_filter) * 1e-6
@@ -694,7 +362,7 @@ class TransferAlignment:
 
         # ---- predict to t_eval (sub-steps if a gap made dt long)
         # mean body rate and nav specific force over exactly the filter step (t_prev, t_eval]
-        c_ns = self._c(q_s)
+        c_ns = q2dcm(q_s)
         cp = self._cum_prev
         self._cum_prev = cum
         if cp is None:
@@ -714,25 +382,25 @@ class TransferAlignment:
 
         # ---- measurement
         q_nm = euler2q(float(m.roll), float(m.pitch), float(m.heading))
-        c_nm = self._c(q_nm)
+        c_nm = q2dcm(q_nm)
         if cfg.rate_source == "master" and m.rate_body is not None:
             w_m = self._omega_nb(q_nm, m.rate_body)
         else:
-            w_m = qrot(self._q_ms, self._omega_nb(q_s, w_s))
-        vl = meas.lever_arm_velocity(q_nm, w_m, self._lever)
+            w_m = qrot(e.q_ms, self._omega_nb(q_s, w_s))
+        vl = meas.lever_arm_velocity(q_nm, w_m, e.lever_arm)
         mv = m.vel_enu
         z = np.empty(6)
         z[0] = v_s[0] - mv[0] - vl[0]
         z[1] = v_s[1] - mv[1] - vl[1]
         z[2] = v_s[2] - mv[2] - vl[2]
-        z[3:] = meas.attitude_residual(q_s, qmul(q_nm, self._q_ms))
+        z[3:] = meas.attitude_residual(q_s, qmul(q_nm, e.q_ms))
         a_n = (f_n[0], f_n[1], f_n[2] - gravity(nav.lat, nav.h))   # Coriolis: < 1e-3 m/s^2
         w_ns_n = qrot(q_s, self._omega_nb(q_s, w_s))
         # mounting/flexure columns use master x *initial* mounting, not the estimate: in the
         # unobservable phi/mu direction the estimate wanders, and an H that follows it would
         # feed the filter information that does not exist (EKF inconsistency; first-estimate
         # Jacobian). The master attitude is measured, so this reference carries no such drift.
-        c_ref = self._c(qmul(q_nm, self._q_ms0))
+        c_ref = q2dcm(qmul(q_nm, self._q_ms0))
         H = meas.build_H(L, c_nm, w_m, c_ref, a_n, w_ns_n, cfg.h_variant, out=self._H)
         vs = m.vel_sigma if m.vel_sigma is not None else cfg.master_vel_sigma
         sa = m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma
@@ -740,9 +408,9 @@ class TransferAlignment:
         rv = vs * vs
         if cfg.rate_source == "stern":   # stern gyro noise enters through w x r
             imu = cfg.imu
-            rn = self._lever
+            rn = e.lever_arm
             r2 = rn[0] ** 2 + rn[1] ** 2 + rn[2] ** 2
-            n_avg = min(self._RATE_AVG, self._hc)
+            n_avg = min(RATE_AVG, self.hist.count)
             rv += imu.gyro_arw ** 2 / (self._dt_imu * n_avg) * r2 * (2.0 / 3.0)
         if not cfg.velocity_matching:
             rv = 1e8
@@ -767,7 +435,7 @@ class TransferAlignment:
         res = UpdateResult(t_eval, tuple(float(v) for v in info.innovation), float(info.nis[0]),
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),
                            tuple(float(v) for v in info.r_ratio), ok)
-        self._last_result = res
+        self._last_update = res
         return res
 
     def _plausible(self, x: np.ndarray) -> bool:
@@ -775,31 +443,19 @@ class TransferAlignment:
         L, cfg = self.layout, self.cfg
         lim = self._limits
         if lim is None:
-            imu = cfg.imu
-            lim = [(L.dv, 20.0), (L.phi, 0.2), (L.eps, 5 * imu.gyro_bias_sigma + 1e-4),
-                   (L.nabla, 5 * imu.accel_bias_sigma + 0.01)]
-            if L.lever is not None:
-                lim.append((L.lever, 10 * cfg.lever_arm_sigma + 1.0))
-            if L.mount is not None:
-                lim.append((L.mount, 10 * cfg.mounting_sigma + 0.05))
-            if L.delay is not None:
-                lim.append((L.delay, cfg.max_master_age_s))
-            if L.flex is not None:
-                lim.append((L.flex, 20 * cfg.flexure_sigma + 0.01))
-            if L.gscale is not None:
-                lim.append((L.gscale, 10 * max(imu.gyro_scale_sigma, imu.gyro_misalign_sigma)))
-            if L.ascale is not None:
-                lim.append((L.ascale, 10 * max(imu.accel_scale_sigma, imu.accel_misalign_sigma)))
-            self._limits = lim
+            lim = self._limits = [(s, b.bound(cfg)) for b, s in L.blocks if b.bound is not None]
         for sl, bound in lim:
             if np.max(np.abs(x[sl])) > bound:
                 return False
-        if L.delay is not None and abs(self._delay + float(x[L.delay][0])) > cfg.max_master_age_s:
+        # the delay estimate itself must stay within the master age the loop accepts
+        if L.delay is not None and abs(self.errors.delay + float(x[L.delay][0])) > cfg.max_master_age_s:
             return False
         return True
 
     def _feedback(self, x: np.ndarray, t_eval: int) -> None:
         L, nav = self.layout, self.nav
+        # dv and phi correct the strapdown solution, and the history entries at or after the
+        # comparison instant, so the next interpolation sees a consistent solution
         dv = x[L.dv]
         ph = x[L.phi]
         qc = rv2q(float(ph[0]), float(ph[1]), float(ph[2]))
@@ -807,48 +463,19 @@ class TransferAlignment:
         nav.q = qnormalize(qmul(qc, nav.q))
         v = nav.v
         nav.v = (v[0] - dvx, v[1] - dvy, v[2] - dvz)
-        # history entries at or after the comparison instant get the same correction so the next
-        # interpolation sees a consistent solution
-        i, hn = self._hi, self._hn
-        for _ in range(self._hc):
-            self._hq[i] = qnormalize(qmul(qc, self._hq[i]))
-            hv = self._hv[i]
-            self._hv[i] = (hv[0] - dvx, hv[1] - dvy, hv[2] - dvz)
-            if self._ht[i] <= t_eval:
-                break
-            i = i - 1 if i > 0 else hn - 1
-        e = x[L.eps]
-        self._bg = (self._bg[0] + float(e[0]), self._bg[1] + float(e[1]), self._bg[2] + float(e[2]))
-        a = x[L.nabla]
-        self._ba = (self._ba[0] + float(a[0]), self._ba[1] + float(a[1]), self._ba[2] + float(a[2]))
+        self.hist.correct(qc, dvx, dvy, dvz, t_eval)
         x[L.dv] = 0.0
         x[L.phi] = 0.0
-        x[L.eps] = 0.0
-        x[L.nabla] = 0.0
-        if L.lever is not None:
-            r = x[L.lever]
-            self._lever = (self._lever[0] + float(r[0]), self._lever[1] + float(r[1]),
-                           self._lever[2] + float(r[2]))
-            x[L.lever] = 0.0
-        if L.mount is not None:
-            mu = x[L.mount]
-            self._q_ms = qnormalize(qmul(self._q_ms, rv2q(float(mu[0]), float(mu[1]), float(mu[2]))))
-            x[L.mount] = 0.0
-        if L.delay is not None:
-            self._delay += float(x[L.delay][0])
-            x[L.delay] = 0.0
-        if L.gscale is not None:
-            self._gs = tuple(a + float(b) for a, b in zip(self._gs, x[L.gscale]))
-            x[L.gscale] = 0.0
-        if L.ascale is not None:
-            self._as = tuple(a + float(b) for a, b in zip(self._as, x[L.ascale]))
-            x[L.ascale] = 0.0
+        # the parameter blocks go into the SensorErrors value (flexure stays in the filter)
+        e = self.errors
+        upd = {}
+        for b, s in L.blocks:
+            if b.feed is not None:
+                upd[b.param] = b.feed(getattr(e, b.param), x[s])
+                x[s] = 0.0
+        self.errors = replace(e, **upd)
 
     # ------------------------------------------------------------------ diagnostics
-    @property
-    def started(self) -> bool:
-        return self._started
-
     @property
     def fault_count(self) -> int:
         """Faults so far (safe restarts and skipped non-finite inputs); a change means a new one."""
@@ -856,15 +483,8 @@ class TransferAlignment:
 
     def state_sigma(self) -> dict:
         """1-sigma per named state block (for tools and tests)."""
-        L = self.layout
         d = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
-        out = {}
-        for name in ("dv", "phi", "eps", "nabla", "lever", "mount", "delay", "flex", "flex_rate",
-                     "gscale", "ascale"):
-            s = getattr(L, name)
-            if s is not None:
-                out[name] = tuple(float(v) for v in d[s])
-        return out
+        return {b.name: tuple(float(v) for v in d[s]) for b, s in self.layout.blocks}
 
     def stern_state(self):
         """(q_nb, v_enu) of the corrected stern solution at the last IMU sample."""

@@ -30,19 +30,29 @@ FIELDS: dict[str, tuple[int, float]] = {
     "delay": (0, 1.0),                 # s
     "gyro_scale": (6, 0.1),            # scale factors and misalignments (dimensionless)
 }
+# accepted when present (a partial or in-memory calibration), never required of a v1 document
+OPTIONAL_FIELDS: dict[str, tuple[int, float]] = {
+    "accel_scale": (6, 0.1),           # accelerometer scale factors and misalignments
+}
 
 
 class CalibrationError(ValueError):
     """The calibration document is unusable; the message says why."""
 
 
-def validate(d: object) -> dict:
-    """A clean copy of calibration dict ``d`` (tuples of floats), or CalibrationError."""
+def validate(d: object, partial: bool = False) -> dict:
+    """A clean copy of calibration dict ``d`` (tuples of floats), or CalibrationError.
+
+    The one validation of calibration values: the state file, the firmware's warm start and
+    :meth:`firmware_py.alignment.TransferAlignment.load_calibration` all come through here.
+    ``partial``: missing keys are allowed (and left out of the result)."""
     if not isinstance(d, dict):
         raise CalibrationError(f"calibration must be a mapping, got {type(d).__name__}")
     out: dict = {}
-    for name, (n, bound) in FIELDS.items():
+    for name, (n, bound) in (FIELDS | OPTIONAL_FIELDS).items():
         if name not in d:
+            if partial or name in OPTIONAL_FIELDS:
+                continue
             raise CalibrationError(f"calibration lacks {name!r}")
         v = d[name]
         vals = [v] if n == 0 else v
@@ -55,7 +65,7 @@ def validate(d: object) -> dict:
         if not all(math.isfinite(x) and abs(x) <= bound for x in vals):
             raise CalibrationError(f"calibration {name!r} = {v!r} not finite or beyond +-{bound:g}")
         out[name] = vals[0] if n == 0 else tuple(vals)
-    unknown = set(d) - set(FIELDS)
+    unknown = set(d) - set(FIELDS) - set(OPTIONAL_FIELDS)
     if unknown:
         raise CalibrationError(f"calibration has unknown keys {sorted(unknown)}")
     return out

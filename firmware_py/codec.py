@@ -12,9 +12,11 @@ rejected; a skip is accepted and counted as lost frames) -> DBC [min|max] plausi
 set assembly (all frames of a set carry the same counter; a set superseded by a newer counter
 before it completed is one INCOMPLETE rejection).
 
-Times of validity are sent modulo 2^bits and unwrapped against ``time_ref_us`` (the last accepted
-TOV, or whatever the caller sets, e.g. its clock): the result is the value congruent to the wire
-value that is nearest to the reference (within +-2^(bits-1) us).
+Times of validity are sent modulo 2^bits and unwrapped against a reference time: the caller's
+(``decode(..., time_ref_us=t)``: the firmware passes its ship time, the receiver its clock, so
+the time base has one owner), or, when none is given, the last accepted TOV (``time_ref_us``).
+The result is the value congruent to the wire value that is nearest to the reference (within
++-2^(bits-1) us).
 """
 from __future__ import annotations
 
@@ -468,8 +470,13 @@ class Codec:
         raise KeyError(name)
 
     # ------------------------------------------------------------------ decoding
-    def decode(self, can_id: int, data: bytes) -> object | None | Rejection:
-        """A completed data set, ``None`` (frame accepted, set not complete), or a Rejection."""
+    def decode(self, can_id: int, data: bytes, time_ref_us: int | None = None) -> object | None | Rejection:
+        """A completed data set, ``None`` (frame accepted, set not complete), or a Rejection.
+
+        ``time_ref_us``: the reference a completed set's time of validity is unwrapped against
+        (default: the last accepted one)."""
+        if time_ref_us is not None:
+            self.time_ref_us = time_ref_us
         rx = self._rx.get(can_id)
         if rx is None:
             return Rejection(Reject.UNKNOWN_ID, can_id, "id not in protocol")

@@ -15,6 +15,14 @@ import tomllib
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, get_type_hints
 
+# choice lists and shared bounds: defined once by the modules that implement them
+from .alignment_config import DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES
+from .imu_model import DEFAULT_IMU_GRADE, IMU_GRADES
+from .kalman import FILTERS
+from .measurements import H_VARIANTS
+
+BUS_INTERFACES = ("socketcan", "virtual", "udp_multicast")   # drivers/bus.py implements these
+
 
 class ConfigError(ValueError):
     """A configuration value or key is wrong; the message names the key and what is expected."""
@@ -27,7 +35,7 @@ class BusSection:
     bitrate: int = 500000
 
     def validate(self, where: str) -> None:
-        _choice(where, "interface", self.interface, ("socketcan", "virtual", "udp_multicast"))
+        _choice(where, "interface", self.interface, BUS_INTERFACES)
         _positive(where, "bitrate", self.bitrate)
         if not self.channel:
             raise ConfigError(f"{where}.channel: must not be empty")
@@ -61,7 +69,7 @@ class AlignmentSection:
     filter: str = "robust"              # robust | paper | kf
     h_variant: str = "full"             # full (lever-arm column in H) | paper (literal eq. 8)
     rate_source: str = "master"         # angular rate for the lever-arm term: master | stern
-    imu_grade: str = "adis16470"        # noise model preset: adis16465 | adis16470 | consumer
+    imu_grade: str = DEFAULT_IMU_GRADE  # noise model preset: adis16465 | adis16470 | consumer
     lever_arm_m: list[float] = field(default_factory=lambda: [0.0, -24.0, 0.0])   # master body RFU
     lever_arm_sigma_m: float = 1.0
     mounting_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])    # roll, pitch, heading
@@ -81,11 +89,11 @@ class AlignmentSection:
     flexure_tau_s: float = 8.0                    # its correlation time
 
     def validate(self, where: str) -> None:
-        _choice(where, "filter", self.filter, ("robust", "paper", "kf"))
-        _choice(where, "h_variant", self.h_variant, ("full", "paper"))
-        _choice(where, "rate_source", self.rate_source, ("master", "stern"))
-        _choice(where, "imu_grade", self.imu_grade, ("adis16465", "adis16470", "consumer"))
-        _vector(where, "lever_arm_m", self.lever_arm_m, 200.0)
+        _choice(where, "filter", self.filter, FILTERS)
+        _choice(where, "h_variant", self.h_variant, H_VARIANTS)
+        _choice(where, "rate_source", self.rate_source, RATE_SOURCES)
+        _choice(where, "imu_grade", self.imu_grade, IMU_GRADES)
+        _vector(where, "lever_arm_m", self.lever_arm_m, LEVER_ARM_MAX_M)
         _vector(where, "mounting_deg", self.mounting_deg, 45.0)
         _positive(where, "lever_arm_sigma_m", self.lever_arm_sigma_m)
         _positive(where, "mounting_sigma_deg", self.mounting_sigma_deg)
@@ -95,8 +103,8 @@ class AlignmentSection:
         _positive(where, "delay_sigma_s", self.delay_sigma_s)
         _positive(where, "flexure_sigma_arcmin", self.flexure_sigma_arcmin)
         _positive(where, "flexure_tau_s", self.flexure_tau_s)
-        if abs(self.delay_s) > 0.5:
-            raise ConfigError(f"{where}.delay_s: {self.delay_s} s is beyond the 0.5 s the loop accepts")
+        if abs(self.delay_s) > DELAY_MAX_S:
+            raise ConfigError(f"{where}.delay_s: {self.delay_s} s is beyond the {DELAY_MAX_S:g} s the loop accepts")
 
     @property
     def mounting_rad(self) -> tuple[float, float, float]:

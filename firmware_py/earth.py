@@ -29,6 +29,14 @@ def principal_radii(lat, h=0.0):
     return rm + h, rn + h
 
 
+def radii_of_sin(sl: float, h: float) -> tuple[float, float]:
+    """Float twin of :func:`principal_radii` from sin(latitude) (hot paths: math, no numpy);
+    the only other place the radii are computed."""
+    d = 1.0 - E2 * sl * sl
+    rn = A / math.sqrt(d)
+    return rn * (1.0 - E2) / d + h, rn + h
+
+
 def gravity(lat, h=0.0):
     """Magnitude of WGS-84 normal gravity (Somigliana, second-order height correction), m/s^2."""
     s2 = np.sin(lat) ** 2

@@ -1,6 +1,7 @@
 """Error-state model of the stern strapdown for transfer alignment (ENU, PSINS-style).
 
-State vector (named slices in :class:`StateLayout`; blocks after ``nabla`` are switchable)::
+State vector (named slices in :class:`StateLayout`, blocks declared in
+:mod:`firmware_py.state_blocks`; blocks after ``nabla`` are switchable; 37 states all on)::
 
     dV    (3)  velocity error of the stern solution, ENU, m/s        (v_hat = v + dV)
     phi   (3)  misalignment, nav frame, rad                          (C_hat = (I - [phi x]) C)
@@ -23,7 +24,7 @@ Continuous dynamics X' = F X + w (the paper's equations (1)-(7) in standard form
     phi'   = -[w_in x] phi + M_av dV - C_nb eps - C_nb W(w) gscale - C_nb w_g
     eps'   = -eps / tau_g + w_eps          q_eps   = 2 sigma_g^2 / tau_g
     nabla' = -nabla / tau_a + w_nabla      q_nabla = 2 sigma_a^2 / tau_a
-    r' = 0,  mu' = 0,  tau' = 0            (optional tiny random walks)
+    r' = 0,  mu' = 0,  tau' = 0            (random constants)
     theta'' = -beta^2 theta - 2 beta theta' + w_f,   q_f = 4 beta^3 sigma_f^2
 
 with ``M_av = d w_en / d v = [[0, -1/(R_M+h), 0], [1/(R_N+h), 0, 0], [tan L/(R_N+h), 0, 0]]``
@@ -33,7 +34,7 @@ matrix ``Qc`` is a constant diagonal (precomputed).
 
 Discretization over a filter step ``T`` (10-200 ms, ``||F T|| << 1`` for the navigation
 states), second-order series, exact to ``O((F T)^3)`` (< 1e-6 here) at a fraction of the cost of
-``expm`` on 25x25 (a few matrix products)::
+``expm`` on the 37x37 full state (a few matrix products)::
 
     Phi = I + F T + (F T)^2 / 2
     Qd  = Qc T + (F Qc + Qc F^T) T^2/2 + (F^2 Qc + 2 F Qc F^T + Qc F^T^2) T^3/6
@@ -51,57 +52,59 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import earth
+from .state_blocks import BLOCKS, Block
 
 
-@dataclass(frozen=True)
 class StateLayout:
-    """Index slices of the error state; disabled blocks are ``None``."""
-    dv: slice
-    phi: slice
-    eps: slice
-    nabla: slice
-    lever: slice | None
-    mount: slice | None
-    delay: slice | None
-    flex: slice | None        # flexure angle theta
-    flex_rate: slice | None   # flexure rate theta'
-    n: int
-    gscale: slice | None = None   # gyro scale factors (3) and symmetric misalignment (3)
-    ascale: slice | None = None   # accelerometer scale factors (3) and symmetric misalignment (3)
+    """Index slices of the error state, one attribute per declared block
+    (:data:`firmware_py.state_blocks.BLOCKS`, in that order); disabled blocks are ``None``."""
+
+    # keyword names of :meth:`build` (older call sites and tests) -> AlignmentConfig switch
+    _BUILD_KEYS = {"lever": "estimate_lever_arm", "mount": "estimate_mounting",
+                   "delay": "estimate_delay", "flexure": "estimate_flexure",
+                   "gyro_scale": "estimate_gyro_scale", "accel_scale": "estimate_accel_scale"}
+    _BUILD_DEFAULTS = {"estimate_lever_arm": True, "estimate_mounting": True,
+                       "estimate_delay": True, "estimate_flexure": True}
+
+    def __init__(self, switches: dict[str, bool]):
+        i = 0
+        self.blocks: list[tuple[Block, slice]] = []     # the enabled blocks and their slices
+        for b in BLOCKS:
+            if b.switch is None or switches.get(b.switch, False):
+                s = slice(i, i + b.size)
+                i += b.size
+                self.blocks.append((b, s))
+            else:
+                s = None
+            setattr(self, b.name, s)
+        self.n = i
 
     @classmethod
-    def build(cls, lever: bool = True, mount: bool = True, delay: bool = True,
-              flexure: bool = True, gyro_scale: bool = False,
-              accel_scale: bool = False) -> "StateLayout":
-        i = 0
+    def from_config(cls, cfg) -> "StateLayout":
+        """The layout an AlignmentConfig switches on."""
+        return cls({b.switch: bool(getattr(cfg, b.switch)) for b in BLOCKS if b.switch})
 
-        def take(k: int, on: bool = True):
-            nonlocal i
-            if not on:
-                return None
-            s = slice(i, i + k)
-            i += k
-            return s
-
-        dv, phi, eps, nabla = take(3), take(3), take(3), take(3)
-        lv = take(3, lever)
-        mt = take(3, mount)
-        dl = take(1, delay)
-        fa = take(3, flexure)
-        fr = take(3, flexure)
-        gs = take(6, gyro_scale)
-        acs = take(6, accel_scale)
-        return cls(dv, phi, eps, nabla, lv, mt, dl, fa, fr, i, gs, acs)
+    @classmethod
+    def build(cls, **on: bool) -> "StateLayout":
+        """By switch (``estimate_*``) or short name (``lever``, ``mount``, ``delay``, ``flexure``,
+        ``gyro_scale``, ``accel_scale``); lever arm, mounting, delay and flexure default on."""
+        sw = dict(cls._BUILD_DEFAULTS)
+        for k, v in on.items():
+            key = cls._BUILD_KEYS.get(k, k)
+            if key not in {b.switch for b in BLOCKS}:
+                raise TypeError(f"StateLayout.build: unknown block switch {k!r}")
+            sw[key] = bool(v)
+        return cls(sw)
 
     def names(self) -> list[str]:
         out = [""] * self.n
-        for name in ("dv", "phi", "eps", "nabla", "lever", "mount", "delay", "flex", "flex_rate",
-                     "gscale", "ascale"):
-            s = getattr(self, name)
-            if s is not None:
-                for k in range(s.start, s.stop):
-                    out[k] = f"{name}{k - s.start}"
+        for b, s in self.blocks:
+            for k in range(s.start, s.stop):
+                out[k] = f"{b.name}{k - s.start}"
         return out
+
+    def __repr__(self) -> str:
+        return "StateLayout(" + ", ".join(f"{b.name}={s.start}:{s.stop}" for b, s in self.blocks) + ")"
 
 
 @dataclass(frozen=True)
@@ -115,9 +118,6 @@ class ModelParams:
     accel_tau: float           # s
     flexure_sigma: float = math.radians(0.05)   # rad, steady-state flexure angle sigma per axis
     flexure_beta: float = 1.0                   # rad/s, 2nd-order Markov bandwidth
-    lever_rw: float = 0.0      # m/sqrt(s) random walk (0: random constant as in the paper)
-    mount_rw: float = 0.0      # rad/sqrt(s)
-    delay_rw: float = 0.0      # s/sqrt(s)
 
 
 def gyro_scale_W(w) -> np.ndarray:
@@ -151,12 +151,7 @@ class ErrorModel:
         qc[L.phi] = params.gyro_arw ** 2
         qc[L.eps] = 2.0 * params.gyro_markov_sigma ** 2 / params.gyro_tau
         qc[L.nabla] = 2.0 * params.accel_markov_sigma ** 2 / params.accel_tau
-        if L.lever is not None:
-            qc[L.lever] = params.lever_rw ** 2
-        if L.mount is not None:
-            qc[L.mount] = params.mount_rw ** 2
-        if L.delay is not None:
-            qc[L.delay] = params.delay_rw ** 2
+        # lever arm, mounting and delay are random constants (as in the paper): no process noise
         if L.flex is not None:
             b = params.flexure_beta
             f0[L.flex, L.flex_rate] = np.eye(3)
@@ -184,10 +179,7 @@ class ErrorModel:
         # step, and numpy's per-call overhead on 3-vectors dominates the arithmetic
         lat, h = float(lat), float(h)
         sl, cl = math.sin(lat), math.cos(lat)
-        d = 1.0 - earth.E2 * sl * sl
-        rn0 = earth.A / math.sqrt(d)
-        rm = rn0 * (1.0 - earth.E2) / d + h
-        rn = rn0 + h
+        rm, rn = earth.radii_of_sin(sl, h)
         tl = math.tan(lat)
         ve, vn, vu = float(v_n[0]), float(v_n[1]), float(v_n[2])
         wie_y, wie_z = earth.RATE * cl, earth.RATE * sl

@@ -165,9 +165,6 @@ class Firmware:
         self._aligned_since: int | None = None
         self._coast_since: int | None = None
         self._mode_before_coast = Mode.FINE
-        self._last_update_tov: int | None = None
-        self._filter_period_us = int(round(US / rates.filter_hz))
-        self._last_result = None
         self._imu_rx_of_output: int | None = None   # arrival time of the newest IMU sample in the last output
         self.output_log: list[tuple[int, int]] = []  # (send t_us, newest IMU arrival t_us) for latency stats (bounded)
         self._recent[SternStatus.FAULT] = None      # a filter reset or internal error: invalid outputs for a while
@@ -221,9 +218,9 @@ class Firmware:
 
     def _on_frame(self, now_us: int, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
         self.stats.frames += 1
-        # unwrap times of validity against ship time (the clock until the IMU has taught us the offset)
         self._clock_us = now_us
-        self.codec.time_ref_us = self.ship_time(now_us)
+        # unwrap times of validity against ship time (the clock until the IMU has taught us the offset)
+        ship_now = self.ship_time(now_us)
         seen = self._seen.get(can_id)
         if seen is not None:
             if data in seen and (data[1] & 0x0F) != self._next_ctr[can_id]:
@@ -233,7 +230,7 @@ class Firmware:
             while fifo and now_us - fifo[0][0] > REPLAY_WINDOW_US:
                 _, old_id, old = fifo.popleft()
                 self._seen[old_id].pop(old, None)
-        result = self.codec.decode(can_id, data)
+        result = self.codec.decode(can_id, data, ship_now)
         if seen is not None and (result is None or not isinstance(result, Rejection)
                                  or result.reason is Reject.INCOMPLETE):
             # accepted by the codec (an INCOMPLETE rejection still accepted this frame)
@@ -399,7 +396,6 @@ class Firmware:
                     pass   # keep the values it started from
         self.ta = None
         self._next_output_tov = None
-        self._last_update_tov = None
         self._last_fault_count = 0
         self._set_mode(now_us, Mode.WAITING, f"{why}: alignment restarts from the master")
 
@@ -432,12 +428,10 @@ class Firmware:
             # a short master gap (a lost set or two) should not cost the ALIGNED state
             back = Mode.ALIGNED if self._mode_before_coast is Mode.ALIGNED and self._sigma_good() else Mode.FINE
             self._set_mode(now_us, back, "master data back")
-        if self._last_update_tov is not None and m.tov_us - self._last_update_tov < self._filter_period_us - self._master_period_us // 2:
+        result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
+        if not self.ta.offered:              # skipped before the filter: nothing to follow up
             return
-        self._last_update_tov = m.tov_us
-        result = self.ta.on_master(meas)
         if result is not None:
-            self._last_result = result
             self.stats.updates += 1
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
@@ -478,7 +472,6 @@ class Firmware:
                 self.ta = TransferAlignment(self._alignment_config())
         p = self._position
         self.ta.start(self._last_imu.tov_us, meas, p.lat, p.lon, p.height)
-        self._last_update_tov = meas.tov_us
         self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
 
     def _alignment_config(self, warm: bool = False) -> AlignmentConfig:
@@ -578,11 +571,12 @@ class Firmware:
         roll = pitch = heading = 0.0
         rate = (0.0, 0.0, 0.0)
         if ta is not None and imu_driven and self.mode in (Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING):
-            roll, pitch, heading = ta.attitude_at(tov)
-            rate = ta.rate_body()
+            sol = ta.solution(tov)
+            roll, pitch, heading = sol.attitude
+            rate = sol.rate
             values = (roll, pitch, heading) + tuple(rate)
             if all(math.isfinite(v) for v in values):
-                sig = max(ta.attitude_sigma())
+                sig = max(sol.sigma)
                 t_fault = self._recent[SternStatus.FAULT]
                 valid = sig < self._max_sigma and not (
                     self.mode is Mode.COASTING and self._coast_since is not None

@@ -34,10 +34,13 @@ from __future__ import annotations
 import math
 
 from . import earth
+from .quat import (euler2q, q2euler, q2rv, qconj, qmul, qnlerp, qnormalize,  # noqa: F401 (re-exported)
+                   qrot, qrot_t, rv2q)
 
 _W = earth.RATE
 _A = earth.A
 _E2 = earth.E2
+_radii = earth.radii_of_sin
 _GE = earth.GAMMA_E
 _GK = earth.GAMMA_K
 _GH = 2.0 / earth.A * (1.0 + earth.F + earth.M)
@@ -50,103 +53,6 @@ def gravity(lat: float, h: float) -> float:
     s2 = math.sin(lat) ** 2
     g0 = _GE * (1.0 + _GK * s2) / math.sqrt(1.0 - _E2 * s2)
     return g0 * (1.0 - (_GH - _GH2 * s2) * h + _GHH * h * h)
-
-
-def rv2q(x: float, y: float, z: float) -> tuple[float, float, float, float]:
-    """Quaternion (scalar first) of rotation vector (x, y, z)."""
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-10:
-        k = 0.5 - a2 / 48.0
-        return (1.0 - a2 / 8.0, x * k, y * k, z * k)
-    a = math.sqrt(a2)
-    k = math.sin(0.5 * a) / a
-    return (math.cos(0.5 * a), x * k, y * k, z * k)
-
-
-def q2rv(q) -> tuple[float, float, float]:
-    """Rotation vector of a unit quaternion (angle in [0, pi])."""
-    w, x, y, z = q
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-9:
-        k = 2.0 / w
-    else:
-        k = 2.0 * math.atan2(s, w) / s
-    return (x * k, y * k, z * k)
-
-
-def qmul(p, q) -> tuple[float, float, float, float]:
-    """Hamilton product p ⊗ q (scalar first)."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw)
-
-
-def qconj(q) -> tuple[float, float, float, float]:
-    return (q[0], -q[1], -q[2], -q[3])
-
-
-def qrot(q, v) -> tuple[float, float, float]:
-    """C(q) v for a unit quaternion q (v_n = C_nb v_b when q = q_nb)."""
-    w, x, y, z = q
-    vx, vy, vz = v
-    # t = 2 q_vec x v ;  v' = v + w t + q_vec x t
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + y * tz - z * ty,
-            vy + w * ty + z * tx - x * tz,
-            vz + w * tz + x * ty - y * tx)
-
-
-def qrot_t(q, v) -> tuple[float, float, float]:
-    """C(q)^T v (v_b = C_nb^T v_n)."""
-    return qrot((q[0], -q[1], -q[2], -q[3]), v)
-
-
-def qnormalize(q) -> tuple[float, float, float, float]:
-    w, x, y, z = q
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    return (w * n, x * n, y * n, z * n)
-
-
-def q2euler(q) -> tuple[float, float, float]:
-    """(roll, pitch, heading) of q_nb, conventions of :mod:`firmware_py.attitude`."""
-    w, x, y, z = q
-    c21 = 2.0 * (y * z + w * x)
-    c20 = 2.0 * (x * z - w * y)
-    c22 = w * w - x * x - y * y + z * z
-    c01 = 2.0 * (x * y - w * z)
-    c11 = w * w - x * x + y * y - z * z
-    pitch = math.asin(max(-1.0, min(1.0, c21)))
-    roll = math.atan2(-c20, c22)
-    heading = math.atan2(c01, c11) % (2.0 * math.pi)
-    return roll, pitch, heading
-
-
-def euler2q(roll: float, pitch: float, heading: float) -> tuple[float, float, float, float]:
-    """q_nb for C_nb = Rz(-heading) Rx(pitch) Ry(roll) (3-1-2), scalar first, w >= 0."""
-    ch, sh = math.cos(0.5 * heading), -math.sin(0.5 * heading)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    # qz(-heading) ⊗ qx(pitch) = (ch cp, ch sp, sh sp, sh cp); then ⊗ qy(roll)
-    a, b, c, d = ch * cp, ch * sp, sh * sp, sh * cp
-    q = (a * cr - c * sr, b * cr - d * sr, a * sr + c * cr, d * cr + b * sr)
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
-
-
-def qnlerp(q0, q1, f: float) -> tuple[float, float, float, float]:
-    """Normalized linear interpolation (q0 at f=0, q1 at f=1); exact enough for tiny steps."""
-    s = 1.0 if (q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]) >= 0.0 else -1.0
-    g = 1.0 - f
-    return qnormalize((g * q0[0] + s * f * q1[0], g * q0[1] + s * f * q1[1],
-                       g * q0[2] + s * f * q1[2], g * q0[3] + s * f * q1[3]))
 
 
 class Strapdown:
@@ -228,10 +134,8 @@ class Strapdown:
         ve, vn, vu = self.v
         if self.rotating_earth:
             sl, cl = math.sin(lat), math.cos(lat)
+            rmh, rnh = _radii(sl, h)
             d = 1.0 - _E2 * sl * sl
-            rn = _A / math.sqrt(d)
-            rmh = rn * (1.0 - _E2) / d + h
-            rnh = rn + h
             s2 = sl * sl
             g = _GE * (1.0 + _GK * s2) / math.sqrt(d) * (1.0 - (_GH - _GH2 * s2) * h + _GHH * h * h)
             wiey, wiez = _W * cl, _W * sl
@@ -318,9 +222,6 @@ class Strapdown:
         if not self.rotating_earth:
             return (0.0, 0.0, 0.0)
         sl, cl = math.sin(self.lat), math.cos(self.lat)
-        d = 1.0 - _E2 * sl * sl
-        rn = _A / math.sqrt(d)
-        rmh = rn * (1.0 - _E2) / d + self.h
-        rnh = rn + self.h
+        rmh, rnh = _radii(sl, self.h)
         ve, vn, _ = self.v
         return (-vn / rmh, _W * cl + ve / rnh, _W * sl + ve * sl / (cl * rnh))

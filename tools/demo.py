@@ -45,17 +45,14 @@ def cosimulate(scenario, seed: int, cfg=None, realtime: bool = False, progress=N
                channel: str = "shipatt-demo") -> CosimResult:
     """Run emulators -> virtual bus -> firmware -> virtual bus -> receiver over one scenario."""
     import can
-    import cantools
-
-    import dbc
-    from firmware_py.codec import Codec
+    from firmware_py.codec import Codec, load_database
     from firmware_py.config import default_config
     from firmware_py.loop import Firmware
     from tools.listen import Receiver
     from tools.sim.run import inbound_frames, simulate
 
     cfg = cfg or default_config()
-    db = cantools.database.load_file(dbc.path())
+    db = load_database()      # strict, as Codec.from_file
     run = simulate(scenario, seed)
     fw_codec = Codec(db, cfg.ids or None)
     fw = Firmware(cfg, fw_codec)

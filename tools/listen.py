@@ -32,8 +32,7 @@ class Receiver:
     def on_frame(self, t_us: int, can_id: int, data: bytes):
         if can_id not in self._ids:
             return None
-        self.codec.time_ref_us = t_us
-        r = self.codec.decode(can_id, data)
+        r = self.codec.decode(can_id, data, t_us)
         if r is None:
             return None
         if isinstance(r, Rejection):
@@ -68,13 +67,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--log", default=None, help="also write every received output frame to this candump -L log")
     args = ap.parse_args(argv)
 
-    import cantools
-
-    import dbc
     from drivers.bus import BusConfig, CanPort
     from drivers.firmware_host import ShipClock, StopFlag
 
-    codec = Codec(cantools.database.load_file(dbc.path()))
+    codec = Codec.from_file()
     rx = Receiver(codec, keep=0)
     stop = StopFlag()
     clock = ShipClock()

@@ -36,9 +36,6 @@ class Progress:
 
 
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) -> dict:
-    import cantools
-
-    import dbc
     from drivers.candump import LogWriter, read_rx
     from drivers.firmware_host import replay
     from firmware_py.codec import Codec
@@ -46,7 +43,7 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) 
 
     with open(in_path, "rb") as fh:
         total = sum(1 for _ in fh)
-    codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+    codec = Codec.from_file(None, cfg.ids or None)
     fw = Firmware(cfg, codec)
     bar = Progress(total, "replay", progress)
     period_us = int(round(1e6 / cfg.rates.loop_hz))

@@ -15,9 +15,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no status line every 10 s")
     args = ap.parse_args(argv)
 
-    import cantools
-
-    import dbc
     from drivers.bus import BusConfig, CanPort
     from drivers.firmware_host import StopFlag, run_live
     from firmware_py.codec import Codec
@@ -32,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     bus = BusConfig(interface=args.interface or cfg.bus.interface, channel=args.channel or cfg.bus.channel,
                     bitrate=cfg.bus.bitrate)
-    codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+    codec = Codec.from_file(None, cfg.ids or None)
     cal_path = cfg.calibration.state_file
     loaded = None
     if cal_path:

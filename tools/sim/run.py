@@ -437,11 +437,8 @@ def load_scenario(arg: str) -> tuple[Scenario, int | None]:
 
 
 def _make_codec():
-    import cantools
-
-    import dbc
     from firmware_py.codec import Codec
-    return Codec(cantools.database.load_file(dbc.path()))
+    return Codec.from_file()
 
 
 def main_sim(argv=None) -> int:

@@ -1,0 +1,82 @@
+"""Stern IMU error model: the noise and error parameters the filter is tuned with, and the presets.
+
+One place for the presets: the configuration's ``alignment.imu_grade`` choices are
+:data:`IMU_GRADES`, and ``tests/test_imu_presets.py`` pins each preset to the simulator's grade of
+the same name (tools/sim/sensors.py), so the filter is tuned for what is simulated.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from math import radians
+from typing import Callable
+
+DEG_H = math.pi / 180.0 / 3600.0          # deg/h -> rad/s
+ARW = math.pi / 180.0 / 60.0              # deg/sqrt(h) -> rad/sqrt(s)
+VRW = 1.0 / 60.0                          # m/s/sqrt(h) -> m/s/sqrt(s)
+UG = 9.80665e-6                           # micro-g -> m/s^2
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Stern IMU error parameters (SI units)."""
+    gyro_arw: float                 # rad/sqrt(s)
+    accel_vrw: float                # m/s/sqrt(s)
+    gyro_bias_instability: float    # rad/s (used as the Markov steady-state sigma)
+    gyro_tau: float                 # s
+    accel_bias_instability: float   # m/s^2
+    accel_tau: float                # s
+    gyro_bias_sigma: float          # rad/s, initial (turn-on) bias uncertainty
+    accel_bias_sigma: float         # m/s^2, initial bias uncertainty
+    gyro_scale_sigma: float = 1e-3          # scale-factor error, fraction
+    gyro_misalign_sigma: float = radians(0.05)   # symmetric axis misalignment, rad
+    accel_scale_sigma: float = 1e-3              # accelerometer scale-factor error, fraction
+    accel_misalign_sigma: float = radians(0.035)  # accelerometer symmetric misalignment, rad
+
+    def __post_init__(self):
+        for k in ("gyro_arw", "accel_vrw", "gyro_bias_instability", "accel_bias_instability",
+                  "gyro_bias_sigma", "accel_bias_sigma", "gyro_scale_sigma",
+                  "gyro_misalign_sigma", "accel_scale_sigma", "accel_misalign_sigma"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"ImuNoise.{k} must be finite and >= 0, got {v!r}")
+        for k in ("gyro_tau", "accel_tau"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"ImuNoise.{k} must be finite and > 0 s, got {v!r}")
+
+    # Datasheet typicals (in-run bias stability, ARW, VRW; Analog Devices ADIS16465/ADIS16470
+    # data sheets). Turn-on sigmas and correlation times are assumptions, the same as the
+    # scenario simulator's (tools/sim/sensors.py) so the filter is tuned for what is simulated.
+    @classmethod
+    def adis16465(cls) -> "ImuNoise":
+        return cls(0.15 * ARW, 0.012 * VRW, 2.0 * DEG_H, 300.0, 3.6 * UG, 300.0,
+                   radians(0.05), 2e-3 * 9.80665, 1e-3, radians(0.05),
+                   accel_scale_sigma=1e-3, accel_misalign_sigma=radians(0.035))
+
+    @classmethod
+    def adis16470(cls) -> "ImuNoise":
+        return cls(0.34 * ARW, 0.037 * VRW, 8.0 * DEG_H, 300.0, 13.0 * UG, 300.0,
+                   radians(0.2), 5e-3 * 9.80665, 3e-3, radians(0.1),
+                   accel_scale_sigma=3e-3, accel_misalign_sigma=radians(0.1))
+
+    @classmethod
+    def consumer(cls) -> "ImuNoise":
+        # generic consumer MEMS (assumed values)
+        return cls(0.8 * ARW, 0.1 * VRW, 20.0 * DEG_H, 100.0, 100.0 * UG, 100.0,
+                   radians(1.0), 30e-3 * 9.80665, 1e-2, radians(0.5),
+                   accel_scale_sigma=1e-2, accel_misalign_sigma=radians(0.5))
+
+
+# grade name (config key ``alignment.imu_grade``) -> preset; the choice list is derived from it
+IMU_PRESETS: dict[str, Callable[[], ImuNoise]] = {
+    "adis16465": ImuNoise.adis16465,
+    "adis16470": ImuNoise.adis16470,
+    "consumer": ImuNoise.consumer,
+}
+IMU_GRADES: tuple[str, ...] = tuple(IMU_PRESETS)
+DEFAULT_IMU_GRADE = "adis16470"
+
+
+def imu_preset(grade: str) -> ImuNoise:
+    return IMU_PRESETS[grade]()
