@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
+from drivers.pacing import Ticker
 from firmware_py.loop import Firmware
 
 US = 1_000_000
@@ -137,7 +138,10 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     Deadlines are ``t0 + k*period`` on the monotonic clock and are never re-anchored: when the loop
     falls behind by more than one period the missed deadlines are counted as overruns and skipped.
 
-    Bus health (``port.stats``) is polled every tick into ``fw.health`` and reported as events.
+    Bus health (``port.stats``) is polled every tick into ``fw.health`` and reported as events;
+    the loop load and the longest processing burst (one frame or one tick) of each second go to
+    ``fw.health.loop_load`` / ``max_tick_time`` (DIAG_HEALTH). The deadlines are a
+    :class:`drivers.pacing.Ticker` (arrive / skip_missed: the waiting is the receive).
     ``save_calibration(cal)`` is called with :meth:`Firmware.calibration` every
     ``save_interval_s`` and once at the end (SIGTERM/SIGINT or duration), when there is one.
     """
@@ -146,15 +150,15 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     late_threshold_us = late_threshold_us or period_us // 2
     mono = time.monotonic_ns
     t0 = mono()
-    k = 1
+    ticker = Ticker(period_us, clock=mono, late_us=late_threshold_us, max_catchup=0, start_ns=t0)
     end_ns = t0 + int(duration_s * 1e9) if duration_s is not None else None
-    period_ns = period_us * 1000
     window_start = t0
     window_busy = 0.0
+    window_max_ns = 0          # longest processing burst in the current one-second window
     watch = BusWatch()
     next_save_ns = t0 + int(save_interval_s * 1e9)
     while not stop.stop:
-        deadline = t0 + k * period_ns
+        deadline = ticker.next_deadline_ns()
         if end_ns is not None and deadline > end_ns:
             break
         while True:
@@ -171,30 +175,28 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
                 port.send(cid, d)
             b1 = mono()
             window_busy += (b1 - b0) / 1e9
+            window_max_ns = max(window_max_ns, b1 - b0)
             if outs and len(stats.latencies_us) < keep_latency:
                 stats.latencies_us.append((b1 - b0) // 1000)
-        woke = mono()
-        lateness = woke - deadline
+        lateness = ticker.arrive()
         if len(stats.tick_jitter_us) < keep_latency:
             stats.tick_jitter_us.append(lateness // 1000)
-        if lateness > late_threshold_us * 1000:
-            stats.late_ticks += 1
         b0 = mono()
         for cid, d in fw.on_tick(clock.now_us()):
             port.send(cid, d)
         b1 = mono()
         window_busy += (b1 - b0) / 1e9
-        stats.ticks += 1
-        behind = (b1 - t0) // period_ns
-        if behind > k:  # deadlines passed while we worked: count, skip, keep the grid
-            stats.overruns += int(behind - k)
-            k = int(behind)
-        k += 1
+        window_max_ns = max(window_max_ns, b1 - b0)
+        ticker.skip_missed(b1)   # deadlines passed while we worked: count, skip, keep the grid
+        stats.ticks, stats.overruns, stats.late_ticks = (ticker.stats.ticks, ticker.stats.overruns,
+                                                         ticker.stats.late)
         if b1 - window_start >= 1_000_000_000:
             span = (b1 - window_start) / 1e9
             fw.health.loop_load = window_busy / span
+            fw.health.max_tick_time = window_max_ns / 1e9
             stats.busy_s += window_busy
             window_busy = 0.0
+            window_max_ns = 0
             window_start = b1
         fw.health.overruns = stats.overruns
         fw.health.late_ticks = stats.late_ticks

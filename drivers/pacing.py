@@ -17,6 +17,11 @@ time / period. When it is further behind, the missed ticks are dropped: ``wait()
 most recent deadline already passed, counts the dropped ticks in ``skipped``, and the grid stays
 ``t0 + k * period`` (k jumps; nothing is re-anchored). A caller that must see every tick (e.g. a
 replay in log time) should not use wall-clock pacing at all.
+
+A loop that waits by blocking on I/O until :meth:`Ticker.next_deadline_ns` (the live firmware
+host: ``port.recv`` with a timeout, so frames are handled as they arrive) uses :meth:`arrive`
+instead of :meth:`wait`, and :meth:`skip_missed` after the tick's work: deadlines that passed
+meanwhile are overruns and are skipped (the housekeeping tick is not worth running twice).
 """
 from __future__ import annotations
 
@@ -101,3 +106,34 @@ class Ticker:
         self._k = k
         stats.ticks += 1
         return deadline
+
+    def next_deadline_ns(self) -> int:
+        return self.t0_ns + (self._k + 1) * self.period_ns
+
+    def arrive(self, now_ns: int | None = None) -> int:
+        """The caller reached the next deadline by its own waiting: take that tick (no sleep).
+        Returns the lateness (ns); beyond ``late_us`` it counts as late."""
+        now = self._clock() if now_ns is None else now_ns
+        k = self._k + 1
+        lateness = now - (self.t0_ns + k * self.period_ns)
+        stats = self.stats
+        if lateness > self.late_ns:
+            stats.late += 1
+        if lateness > stats.max_lateness_ns:
+            stats.max_lateness_ns = lateness
+        self._k = k
+        stats.ticks += 1
+        return lateness
+
+    def skip_missed(self, now_ns: int | None = None) -> int:
+        """After a tick's work: deadlines already passed are counted as overruns and skipped
+        (the grid stays t0 + k * period). Returns how many."""
+        now = self._clock() if now_ns is None else now_ns
+        behind = (now - self.t0_ns) // self.period_ns
+        if behind <= self._k:
+            return 0
+        n = int(behind - self._k)
+        self.stats.overruns += n
+        self.stats.skipped += n
+        self._k = int(behind)
+        return n

@@ -84,9 +84,3 @@ def check(frame: bytes, base: int) -> bool:
 
 def counter_of(frame: bytes) -> int:
     return frame[1] & COUNTER_MASK
-
-
-def counter_delta(previous: int, current: int) -> int:
-    """Counter steps from ``previous`` to ``current`` modulo 16: 1 is in order, 0 a repeat,
-    k > 1 means k-1 frames were lost (a loss of 16 or more frames is indistinguishable)."""
-    return (current - previous) & COUNTER_MASK

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-
 from dataclasses import replace as dc_replace
 
 from . import calibration as calmod
@@ -35,28 +34,25 @@ from .codec import Codec, Rejection
 from .config import FirmwareConfig
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
+from .diagnostics import build_diagnostics
+from .imu_gate import ImuGate
+from .modes import ModeMachine
+from .output_schedule import OutputScheduler
+from .ship_time import ShipTimeBase, TimeVerdict
+from .status_flags import StatusFlags
 
 US = 1_000_000
 DEG = math.pi / 180.0
 MAX_EVENTS = 1000
-RECENT_US = 1_000_000    # status flags about events stay set this long after the event
-OFFSET_CREEP_US = 1      # per IMU sample: follows a drifting host clock at up to 200 ppm (200 Hz)
-# Physical plausibility of IMU samples beyond what the DBC range allows: the wire can carry
-# +-163 deg/s, the sensor's specified range is +-150 deg/s; and no ship's rate or specific force
-# changes this much between two samples. An 8-bit E2E CRC passes 1 in 256 random frames, so
-# garbage that gets through must still be caught by the physics.
-GYRO_MAX = 150.0 * DEG          # rad/s
-GYRO_STEP_MAX = 0.5             # rad/s between consecutive samples (~29 deg/s)
-ACCEL_STEP_MAX = 30.0           # m/s^2 between consecutive samples (~3 g: slamming shocks pass)
 IMU_RESTART_GAP_US = 1_000_000  # an IMU gap this long: the strapdown cannot bridge it, re-align
 REPLAY_WINDOW_US = 20_000_000  # an inbound frame identical to one accepted this recently is a replay
-WARM_SIGMA_SCALE = 0.3
+WARM_SIGMA_SCALE = 0.3                 # warm start: prior sigmas of stored mounting/lever arm scaled by this
 # a stern attitude this far from master x mounting, for this long, is no longer an error the
 # filter can correct (its gate rejects every attitude update): align again on the master, which
 # is the reference by design. Far beyond any mounting error or the faulty-master steps the gate
 # is meant to reject (1 deg).
 DIVERGED_ATT = 5.0 * DEG
-DIVERGED_HOLD_US = 10_000_000          # warm start: prior sigmas of stored mounting/lever arm scaled by this
+DIVERGED_HOLD_US = 10_000_000
 
 
 @dataclass
@@ -96,7 +92,10 @@ class FirmwareStats:
 
 
 class Firmware:
-    """Mode machine and scheduling around :class:`TransferAlignment`."""
+    """Wiring of the parts around :class:`TransferAlignment`: the inbound replay guard (below),
+    the ship-time base (:class:`ShipTimeBase`, sole owner of the time reference), IMU and master
+    gating, the mode machine (:class:`ModeMachine`), the status flags (:class:`StatusFlags`),
+    the output scheduler (:class:`OutputScheduler`) and the calibration lifecycle."""
 
     def __init__(self, cfg: FirmwareConfig, codec: Codec, calibration: dict | None = None):
         """``calibration``: a stored :meth:`calibration` dict for a warm start (the host loads it;
@@ -104,7 +103,6 @@ class Firmware:
         self.cfg = cfg
         self.codec = codec
         self.ta: TransferAlignment | None = None
-        self.mode = Mode.WAITING
         self.stats = FirmwareStats()
         self.health = LoopHealth()
         self.events: list[tuple[int, str]] = []     # (t_us, text): mode transitions and faults, drained by the host
@@ -112,15 +110,14 @@ class Firmware:
         rates = cfg.rates
         self._imu_period_us = int(round(US / rates.imu_hz))
         self._master_period_us = int(round(US / rates.master_hz))
-        self._output_period_us = int(round(US / rates.output_hz))
-        self._accuracy_period_us = int(round(US / rates.accuracy_hz))
-        self._diag_period_us = int(round(US / rates.diagnostics_hz))
+        self.schedule = OutputScheduler(int(round(US / rates.output_hz)), int(round(US / rates.accuracy_hz)),
+                                        int(round(US / rates.diagnostics_hz)))
         th = cfg.thresholds
         self._master_timeout_us = int(th.master_timeout_periods * self._master_period_us)
         self._imu_timeout_us = int(th.imu_timeout_periods * self._imu_period_us)
         self._max_master_age_us = int(th.max_master_age_s * US)
         self._max_future_us = int(th.max_future_s * US)
-        self._aligned_hold_us = int(th.aligned_hold_s * US)
+        self.modes = ModeMachine(self._event, int(th.aligned_hold_s * US))
         self._aligned_rp = th.aligned_roll_pitch_sigma_deg * DEG
         self._aligned_h = th.aligned_heading_sigma_deg * DEG
         self._max_sigma = th.max_attitude_sigma_deg * DEG
@@ -128,15 +125,16 @@ class Firmware:
         self._max_extrapolation_us = int(th.max_extrapolation_s * US)
 
         self._last_imu: ImuSample | None = None
-        self._offset_us: int | None = None          # host clock minus ship time (see ship_time)
-        self._imu_time_rejects = 0
+        # 1 s of IMU data all "in the future" (or all in the past): the IMU's time base jumped
+        self._imu_relearn = int(rates.imu_hz)
+        self.time = ShipTimeBase(self._max_future_us, self._imu_relearn)
         self._clock_us = 0
         self._overruns_seen = 0
         self.warm_start = False                     # set when started from stored calibration
         self._calibration: dict | None = None       # values the next alignment starts from
         self._good_cal: dict | None = None          # newest calibration learned in ALIGNED
         self._last_fault_count = 0
-        self._last_raw_imu: ImuSample | None = None  # newest sample received (accepted or not)
+        self.imu_gate = ImuGate()
         self._imu_back_rejects = 0
         self._diverged_since: int | None = None
         # replay guard: the E2E counter only catches an immediate repeat; an old frame replayed
@@ -150,24 +148,13 @@ class Firmware:
         for i in [codec.ids[n] for n in imu_names if n in codec.ids]:
             self._next_ctr[i] = -2          # never equals a counter: any duplicate is a replay
         self._seen_fifo: deque[tuple[int, int, bytes]] = deque()
-        self._recent: dict[SternStatus, int | None] = {
-            f: None for f in (SternStatus.OVERRUN, SternStatus.FRAME_ERRORS, SternStatus.IMU_SATURATED,
-                              SternStatus.UPDATE_REJECTED, SternStatus.TIME_INVALID)}
-        self._imu_relearn = int(rates.imu_hz)        # 1 s of IMU data all "in the future": relearn
+        self.flags = StatusFlags()      # FAULT: a filter reset or internal error: invalid outputs for a while
         self._last_imu_rx_us: int | None = None
         self._last_master: MasterNav | None = None
         self._last_master_rx_us: int | None = None
         self._position: MasterPosition | None = None
-        self._next_output_tov: int | None = None
-        self._last_output_us: int | None = None
-        self._next_accuracy_us = 0
-        self._next_diag_us = 0
-        self._aligned_since: int | None = None
-        self._coast_since: int | None = None
-        self._mode_before_coast = Mode.FINE
         self._imu_rx_of_output: int | None = None   # arrival time of the newest IMU sample in the last output
         self.output_log: list[tuple[int, int]] = []  # (send t_us, newest IMU arrival t_us) for latency stats (bounded)
-        self._recent[SternStatus.FAULT] = None      # a filter reset or internal error: invalid outputs for a while
         if calibration is not None:
             try:
                 self._calibration = calmod.validate(calibration)
@@ -176,6 +163,10 @@ class Firmware:
                 self._event(0, "warm start from stored calibration")
             except calmod.CalibrationError as exc:
                 self._event(0, f"stored calibration ignored ({exc}): cold start")
+
+    @property
+    def mode(self) -> Mode:
+        return self.modes.mode
 
     # ------------------------------------------------------------------ host interface
 
@@ -208,7 +199,7 @@ class Firmware:
 
     def _internal_error(self, now_us: int, exc: Exception) -> None:
         self.stats.internal_errors += 1
-        self._recent[SternStatus.FAULT] = now_us
+        self.flags.mark(SternStatus.FAULT, now_us)
         self._event(now_us, f"internal error {type(exc).__name__}: {exc}; alignment restarted")
         try:
             self._restart_alignment(now_us, "internal error")
@@ -261,27 +252,20 @@ class Firmware:
         self._check_timeouts(now_us)
         self._check_aligned(now_us)
         # keep the receiver informed even when no IMU sample drives the outputs
-        # (three periods: one lost IMU sample must not produce an extra, invalid output set)
-        if self._last_output_us is None or now_us - self._last_output_us >= 3 * self._output_period_us:
+        sched = self.schedule
+        if sched.fallback_due(now_us):
             out += self._emit_output(now_us, imu_driven=False)
-        if now_us >= self._next_accuracy_us:
-            self._next_accuracy_us = now_us - now_us % self._accuracy_period_us + self._accuracy_period_us
+        if sched.accuracy_due(now_us):
             out += self.codec.encode_accuracy(self._accuracy())
-        if now_us >= self._next_diag_us:
+        if sched.diag_due(now_us):
             if self.mode is Mode.ALIGNED and self.ta is not None:   # learned values worth keeping
                 self._good_cal = self.ta.calibration()
-            self._next_diag_us = now_us - now_us % self._diag_period_us + self._diag_period_us
             out += self.codec.encode_diagnostics(self._diagnostics())
         return out
 
     def ship_time(self, now_us: int) -> int:
-        """The host clock mapped to ship time (the IMU's time base).
-
-        The host clock need not be synchronized to ship time: the offset is learned from the IMU
-        stream as the smallest (arrival - time of validity) seen, which is the clock offset plus
-        the minimum bus latency; it then creeps up slowly so that clock drift is followed.
-        """
-        return now_us if self._offset_us is None else now_us - self._offset_us
+        """The host clock mapped to ship time (the IMU's time base; see :class:`ShipTimeBase`)."""
+        return self.time.now(now_us)
 
     def drain_events(self) -> list[tuple[int, str]]:
         ev, self.events = self.events, []
@@ -291,29 +275,19 @@ class Firmware:
 
     def _count(self, reason: Reject) -> None:
         self.stats.frame_errors[reason] += 1
-        self._recent[SternStatus.FRAME_ERRORS] = self._clock_us
+        self.flags.mark(SternStatus.FRAME_ERRORS, self._clock_us)
         if reason is Reject.TIME:
-            self._recent[SternStatus.TIME_INVALID] = self._clock_us
+            self.flags.mark(SternStatus.TIME_INVALID, self._clock_us)
 
     def _on_imu(self, now_us: int, s: ImuSample) -> list[tuple[int, bytes]]:
         last = self._last_imu
-        lag = now_us - s.tov_us
-        if self._offset_us is None:
-            self._offset_us = lag
-        elif lag < self._offset_us - self._max_future_us:
+        verdict = self.time.learn(now_us, s.tov_us)
+        if verdict is not TimeVerdict.OK:
             # a time of validity in the future of ship time: not used, and it may not teach the offset
             self._count(Reject.TIME)
-            self._imu_time_rejects += 1
-            if self._imu_time_rejects > self._imu_relearn:
-                self._offset_us = lag
-                self._imu_time_rejects = 0
+            if verdict is TimeVerdict.RELEARNED:
                 self._event(now_us, "IMU time base jumped: ship-time offset learned again")
             return []
-        elif lag < self._offset_us:
-            self._offset_us = lag
-        else:
-            self._offset_us += OFFSET_CREEP_US
-        self._imu_time_rejects = 0
         if last is not None and s.tov_us <= last.tov_us:
             # duplicated or reordered: the strapdown cannot integrate backwards
             self._count(Reject.TIME)
@@ -321,7 +295,7 @@ class Firmware:
             if self._imu_back_rejects > self._imu_relearn:
                 # a second of samples all in the past: the IMU's time base was reset, follow it
                 self._imu_back_rejects = 0
-                self._offset_us = lag
+                self.time.follow(now_us, s.tov_us)
                 self._last_imu = None
                 self._last_master = None
                 self._restart_alignment(now_us, "IMU time base jumped back")
@@ -331,12 +305,12 @@ class Firmware:
             self._count(Reject.RANGE)
             self._event(now_us, "IMU reports a fault: sample discarded")
             return []
-        if not self._imu_plausible(s):
+        if not self.imu_gate.plausible(s, self._last_imu):
             self._count(Reject.RANGE)
             return []
         if s.gyro_sat or s.accel_sat:
             self.stats.imu_saturated += 1
-            self._recent[SternStatus.IMU_SATURATED] = now_us
+            self.flags.mark(SternStatus.IMU_SATURATED, now_us)
         if last is not None and s.tov_us - last.tov_us > 2 * self._imu_period_us:
             self.stats.imu_gaps += 1
             if s.tov_us - last.tov_us > IMU_RESTART_GAP_US and self.ta is not None:
@@ -350,38 +324,10 @@ class Firmware:
         self.ta.on_imu(s.tov_us, s.gyro, s.accel)
         if self.mode is Mode.FAULT and self.ta.healthy:
             self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
-        if self._next_output_tov is None:
-            self._next_output_tov = s.tov_us
-        if s.tov_us >= self._next_output_tov:
-            # next grid point after this sample (no burst of catch-up outputs after a gap)
-            p = self._output_period_us
-            self._next_output_tov = s.tov_us - s.tov_us % p + p
+        if self.schedule.imu_due(s.tov_us):
             self._imu_rx_of_output = now_us
             return self._emit_output(now_us, imu_driven=True)
         return []
-
-    def _imu_plausible(self, s: ImuSample) -> bool:
-        """Beyond the sensor's range, or a jump no ship makes between two samples: rejected.
-
-        The jump is judged against the newest *received* sample too, so a real shock (two
-        consistent samples in a row) passes and a rejected sample cannot lock the stream out.
-        """
-        g, a = s.gyro, s.accel
-        if abs(g[0]) > GYRO_MAX or abs(g[1]) > GYRO_MAX or abs(g[2]) > GYRO_MAX:
-            self._last_raw_imu = s
-            return False
-        ok = True
-        for ref in (self._last_imu, self._last_raw_imu):
-            if ref is None:
-                break
-            rg, ra = ref.gyro, ref.accel
-            ok = (abs(g[0] - rg[0]) < GYRO_STEP_MAX and abs(g[1] - rg[1]) < GYRO_STEP_MAX
-                  and abs(g[2] - rg[2]) < GYRO_STEP_MAX and abs(a[0] - ra[0]) < ACCEL_STEP_MAX
-                  and abs(a[1] - ra[1]) < ACCEL_STEP_MAX and abs(a[2] - ra[2]) < ACCEL_STEP_MAX)
-            if ok:
-                break
-        self._last_raw_imu = s
-        return ok
 
     def _restart_alignment(self, now_us: int, why: str, keep_learned: bool = True) -> None:
         """Drop the filter and align again from the next master set, keeping what was learned
@@ -395,7 +341,7 @@ class Firmware:
                 except calmod.CalibrationError:
                     pass   # keep the values it started from
         self.ta = None
-        self._next_output_tov = None
+        self.schedule.restart()
         self._last_fault_count = 0
         self._set_mode(now_us, Mode.WAITING, f"{why}: alignment restarts from the master")
 
@@ -426,8 +372,7 @@ class Firmware:
             return
         if self.mode is Mode.COASTING:
             # a short master gap (a lost set or two) should not cost the ALIGNED state
-            back = Mode.ALIGNED if self._mode_before_coast is Mode.ALIGNED and self._sigma_good() else Mode.FINE
-            self._set_mode(now_us, back, "master data back")
+            self.modes.master_back(now_us, self._sigma_good())
         result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
         if not self.ta.offered:              # skipped before the filter: nothing to follow up
             return
@@ -435,7 +380,7 @@ class Firmware:
             self.stats.updates += 1
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
-                self._recent[SternStatus.UPDATE_REJECTED] = now_us
+                self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
             ix, iy, iz = result.innovation[3:6]
             if ix * ix + iy * iy + iz * iz > DIVERGED_ATT * DIVERGED_ATT:
                 if self._diverged_since is None:
@@ -452,7 +397,7 @@ class Firmware:
             self._last_fault_count = faults
             if not self.ta.healthy:
                 self.stats.resets += 1
-                self._recent[SternStatus.FAULT] = now_us
+                self.flags.mark(SternStatus.FAULT, now_us)
                 self._event(now_us, f"filter reset: {self.ta.last_fault}")
                 if self.mode is Mode.ALIGNED:
                     self._set_mode(now_us, Mode.FINE, "filter reset")
@@ -490,16 +435,8 @@ class Firmware:
             self.events.append((t_us, text))
 
     def _set_mode(self, t_us: int, mode: Mode, why: str) -> None:
-        if mode is self.mode:
-            return
-        self._event(t_us, f"mode {self.mode.name} -> {mode.name}: {why}")
-        if mode is Mode.COASTING:
-            self._mode_before_coast = self.mode
+        if self.modes.set(t_us, mode, why) and mode is Mode.COASTING:
             self.stats.coasting_entries += 1
-            self._coast_since = t_us
-        if mode is not Mode.ALIGNED and mode is not Mode.COASTING:
-            self._aligned_since = None
-        self.mode = mode
 
     def _master_lost(self, now_us: int) -> bool:
         return self._last_master_rx_us is None or now_us - self._last_master_rx_us > self._master_timeout_us
@@ -520,16 +457,7 @@ class Firmware:
     def _check_aligned(self, now_us: int) -> None:
         if self.ta is None or self.mode not in (Mode.FINE, Mode.ALIGNED):
             return
-        good = self._sigma_good()
-        if self.mode is Mode.FINE:
-            if not good:
-                self._aligned_since = None
-            elif self._aligned_since is None:
-                self._aligned_since = now_us
-            elif now_us - self._aligned_since >= self._aligned_hold_us:
-                self._set_mode(now_us, Mode.ALIGNED, "1-sigma below thresholds")
-        elif not good:
-            self._set_mode(now_us, Mode.FINE, "1-sigma above thresholds")
+        self.modes.check_aligned(now_us, self._sigma_good())
 
     # ------------------------------------------------------------------ outputs
 
@@ -547,18 +475,15 @@ class Firmware:
             st |= SternStatus.FAULT
         if self.health.overruns != self._overruns_seen:
             self._overruns_seen = self.health.overruns
-            self._recent[SternStatus.OVERRUN] = now_us
-        if self._offset_us is None:
+            self.flags.mark(SternStatus.OVERRUN, now_us)
+        if not self.time.valid:
             st |= SternStatus.TIME_INVALID
         if self.warm_start:
             st |= SternStatus.WARM_START
-        for flag, t in self._recent.items():   # "recently": within the last second
-            if t is not None and now_us - t <= RECENT_US:
-                st |= flag
-        return st
+        return self.flags.word(now_us, st)     # plus the event flags raised within the last second
 
     def _emit_output(self, now_us: int, imu_driven: bool) -> list[tuple[int, bytes]]:
-        self._last_output_us = now_us
+        self.schedule.sent(now_us)
         tov = self.ship_time(now_us)
         if imu_driven and tov - self._last_imu.tov_us > self._max_extrapolation_us:
             # when processing lags (a scheduling hiccup), say when the attitude is really valid
@@ -576,12 +501,9 @@ class Firmware:
             rate = sol.rate
             values = (roll, pitch, heading) + tuple(rate)
             if all(math.isfinite(v) for v in values):
-                sig = max(sol.sigma)
-                t_fault = self._recent[SternStatus.FAULT]
-                valid = sig < self._max_sigma and not (
-                    self.mode is Mode.COASTING and self._coast_since is not None
-                    and now_us - self._coast_since > self._coast_max_us) and not (
-                    t_fault is not None and now_us - t_fault <= RECENT_US)
+                valid = (max(sol.sigma) < self._max_sigma
+                         and not self.modes.coasted_longer_than(now_us, self._coast_max_us)
+                         and not self.flags.recent(SternStatus.FAULT, now_us))
             else:  # never let a NaN reach the bus
                 roll = pitch = heading = 0.0
                 rate = (0.0, 0.0, 0.0)
@@ -599,38 +521,5 @@ class Firmware:
         return SternAccuracy(*self.ta.attitude_sigma())
 
     def _diagnostics(self) -> Diagnostics:
-        errors = dict(self.stats.frame_errors)
-        zero3 = (0.0, 0.0, 0.0)
-        h = self.health
-        if self.ta is None:
-            return Diagnostics(gyro_bias=zero3, accel_bias=zero3, lever_arm=tuple(self.cfg.alignment.lever_arm_m),
-                               mounting=self.cfg.alignment.mounting_rad, nis_vel=0.0, nis_att=0.0,
-                               r_ratio_vel=1.0, r_ratio_att=1.0, rejected_updates=self.stats.rejected_updates,
-                               overruns=h.overruns, late_ticks=h.late_ticks, loop_load=h.loop_load,
-                               max_tick_time=h.max_tick_time, time_delay=0.0, frame_errors=errors,
-                               lost_frames=self.codec.stats.lost_total)
-        e = self.ta.estimates()
-        # diagnostics must always encode: a NaN (or, with the literal `paper` filter, a negative
-        # adapted R, whose dB value is NaN) becomes a neutral value instead of an exception
-        return Diagnostics(gyro_bias=_finite3(e.gyro_bias), accel_bias=_finite3(e.accel_bias),
-                           lever_arm=_finite3(e.lever_arm),
-                           mounting=_finite3(math.remainder(a, 2.0 * math.pi) for a in e.mounting),  # small angles: [-pi, pi]
-                           nis_vel=_finite(e.nis_vel), nis_att=_finite(e.nis_att),
-                           r_ratio_vel=_ratio(e.r_ratio_vel), r_ratio_att=_ratio(e.r_ratio_att),
-                           rejected_updates=e.rejected_updates,
-                           overruns=h.overruns, late_ticks=h.late_ticks, loop_load=h.loop_load,
-                           max_tick_time=h.max_tick_time, time_delay=_finite(e.delay), frame_errors=errors,
-                           lost_frames=self.codec.stats.lost_total)
-
-
-def _finite(x: float, default: float = 0.0) -> float:
-    return x if math.isfinite(x) else default
-
-
-def _finite3(v) -> tuple[float, float, float]:
-    return tuple(_finite(x) for x in v)
-
-
-def _ratio(r: float) -> float:
-    """An adapted-R ratio for the wire (dB): positive and finite."""
-    return max(r, 1e-6) if math.isfinite(r) else 1.0
+        return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,
+                                 self.health, self.codec.stats.lost_total, self.cfg.alignment)

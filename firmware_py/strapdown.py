@@ -59,12 +59,13 @@ class Strapdown:
     """Strapdown navigator state and update.
 
     State: ``q`` (q_nb, scalar first), ``v`` (ENU m/s), ``lat``, ``lon`` (rad), ``h`` (m).
-    ``fn_sum``/``fn_time`` accumulate the nav-frame specific-force increments and the elapsed
-    time so a filter can use the mean specific force over its own step (:meth:`take_mean_fn`).
+    ``fn_sum`` accumulates the nav-frame specific-force increments (never reset): a filter takes
+    the mean specific force over its own step as the difference of two readings over the step's
+    length. ``last_fn`` is a slot for the filter's latest mean.
     """
 
     __slots__ = ("q", "v", "lat", "lon", "h", "coning", "sculling", "rotating_earth",
-                 "_pdth", "_pdv", "_pdt", "fn_sum", "fn_time", "_n_norm", "last_fn")
+                 "_pdth", "_pdv", "_pdt", "fn_sum", "_n_norm", "last_fn")
 
     def __init__(self, lat: float, lon: float, h: float, q_nb=(1.0, 0.0, 0.0, 0.0),
                  v_n=(0.0, 0.0, 0.0), *, coning: bool = True, sculling: bool = True,
@@ -79,7 +80,6 @@ class Strapdown:
         self._pdv = None
         self._pdt = 0.0
         self.fn_sum = [0.0, 0.0, 0.0]
-        self.fn_time = 0.0
         self._n_norm = 0
         self.last_fn = (0.0, 0.0, 0.0)
 
@@ -163,7 +163,6 @@ class Strapdown:
         fs[0] += fx
         fs[1] += fy
         fs[2] += fz
-        self.fn_time += dt
         cx, cy, cz = wenx, 2.0 * wiey + weny, 2.0 * wiez + wenz   # 2ω_ie + ω_en
         ve1 = ve + fx - (cy * vu - cz * vn) * dt
         vn1 = vn + fy - (cz * ve - cx * vu) * dt
@@ -206,16 +205,6 @@ class Strapdown:
             self.lat = lat + 0.5 * (vn + vn1) * dt / rmh
             self.lon += 0.5 * (ve + ve1) * dt / (rnh * cl)
             self.h = h + 0.5 * (vu + vu1) * dt
-
-    def take_mean_fn(self) -> tuple[float, float, float]:
-        """Mean nav-frame specific force since the last call (m/s^2); resets the accumulator."""
-        t = self.fn_time
-        fs = self.fn_sum
-        if t > 0.0:
-            self.last_fn = (fs[0] / t, fs[1] / t, fs[2] / t)
-        fs[0] = fs[1] = fs[2] = 0.0
-        self.fn_time = 0.0
-        return self.last_fn
 
     def omega_in(self) -> tuple[float, float, float]:
         """ω_in^n = ω_ie + ω_en at the current state (rad/s)."""

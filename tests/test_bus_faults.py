@@ -113,3 +113,15 @@ def test_stop_flag_from_sigterm_ends_the_loop_and_saves(virtual_channel):
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def test_max_tick_time_reaches_diag_health(virtual_channel):
+    # DIAG_HEALTH.MAX_TICK_TIME carries the longest processing burst of the last second, measured
+    # by the live host (the firmware has no clock); replay leaves it 0
+    fw, *_ = _live(virtual_channel, lambda fb, stop: None, duration=1.3)
+    assert fw.health.max_tick_time > 0.0
+    frames = fw.codec.encode_diagnostics(fw._diagnostics())
+    cid = fw.codec.ids["DIAG_HEALTH"]
+    sig = fw.codec.decode_signals(cid, dict(frames)[cid])
+    lsb_ms = 0.1
+    assert abs(sig["MAX_TICK_TIME"] - min(fw.health.max_tick_time * 1e3, 25.5)) <= lsb_ms / 2 + 1e-9

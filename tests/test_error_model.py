@@ -100,12 +100,13 @@ def test_F_predicts_the_difference_of_two_mechanizations():
     for k0 in range(0, len(dth), step):
         c = att.quat_to_dcm(np.array(ref.q))
         v, la, hh = ref.v, ref.lat, ref.h
-        ref.take_mean_fn()
+        fs0, t0 = tuple(ref.fn_sum), k0 / rate
         for k in range(k0, min(k0 + step, len(dth))):
             d = 1.0 / rate
             ref.update_increments(dth[k], dv[k], d)
             per.update_increments(dth[k] + eps * d, dv[k] + nab * d, d)
-        fn = ref.take_mean_fn()
+        span = min(k0 + step, len(dth)) / rate - t0     # mean nav specific force over the step
+        fn = tuple((a - b) / span for a, b in zip(ref.fn_sum, fs0))
         phi_k, _ = model.discretize(model.F(0.5 * (c + att.quat_to_dcm(np.array(ref.q))), fn,
                                             v, la, hh), step / rate)
         x = phi_k @ x

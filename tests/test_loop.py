@@ -162,7 +162,7 @@ def test_diagnostics_always_encode(ss5):
     real = fw.ta.estimates
     fw.ta.estimates = lambda: replace(real(), r_ratio_vel=-830.0, nis_att=float("nan"), delay=float("inf"))
     before = fw.stats.internal_errors
-    out = fw.on_tick(fw._next_diag_us)
+    out = fw.on_tick(fw.schedule.next_diag_us)
     assert fw.stats.internal_errors == before
     diag = [d for cid, d in out if cid == fw.codec.ids["DIAG_INNOVATION"]]
     assert len(diag) == 1

@@ -100,3 +100,21 @@ def test_rejects_bad_period():
         Ticker(0)
     with pytest.raises(ValueError):
         Ticker(2.5)  # type: ignore[arg-type]
+
+
+def test_arrive_and_skip_missed_for_a_loop_that_waits_on_io():
+    # the live host blocks in recv() until next_deadline_ns(), then takes the tick with arrive();
+    # deadlines passed during the tick's work are overruns and are skipped, the grid is kept
+    sim = SimClock()
+    t = Ticker(PERIOD_US, clock=sim.clock, sleep=sim.sleep, late_us=1_000, max_catchup=0)
+    t0 = t.t0_ns
+    assert t.next_deadline_ns() == t0 + P_NS
+    sim.now = t0 + P_NS + 200_000                   # woke 0.2 ms after the deadline: on time
+    assert t.arrive() == 200_000 and t.stats.late == 0
+    assert t.skip_missed(sim.now) == 0 and t.next_deadline_ns() == t0 + 2 * P_NS
+    sim.now = t0 + 2 * P_NS + 1_500_000             # 1.5 ms late: a late tick
+    t.arrive()
+    assert t.stats.late == 1
+    sim.now = t0 + 5 * P_NS + 10                    # the tick's work ran past three deadlines
+    assert t.skip_missed(sim.now) == 3 and t.stats.overruns == 3 and t.stats.skipped == 3
+    assert t.next_deadline_ns() == t0 + 6 * P_NS and t.stats.ticks == 2 and sim.sleeps == 0

@@ -1,0 +1,132 @@
+"""The firmware loop's parts on their own (no simulator): ship-time base, mode machine, status
+flags, output scheduler, IMU gate, the engine's filter-period throttle."""
+from __future__ import annotations
+
+from firmware_py.alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
+from firmware_py.frames import ImuSample, Mode, SternStatus
+from firmware_py.imu_gate import GYRO_MAX, GYRO_STEP_MAX, ImuGate
+from firmware_py.modes import ModeMachine
+from firmware_py.output_schedule import OutputScheduler, next_on_grid
+from firmware_py.ship_time import OFFSET_CREEP_US, ShipTimeBase, TimeVerdict
+from firmware_py.status_flags import StatusFlags
+
+
+# ------------------------------------------------------------------ ship time
+
+def test_ship_time_learns_the_smallest_lag_then_creeps():
+    tb = ShipTimeBase(max_future_us=50_000, relearn_after=3)
+    assert not tb.valid and tb.now(123) == 123            # host clock until the IMU speaks
+    assert tb.learn(1_000_500, 1_000_000) is TimeVerdict.OK and tb.offset_us == 500
+    assert tb.learn(1_005_300, 1_005_000) is TimeVerdict.OK and tb.offset_us == 300   # smaller lag
+    tb.learn(1_010_900, 1_010_000)                        # a late frame: creeps, does not jump
+    assert tb.offset_us == 300 + OFFSET_CREEP_US
+    assert tb.valid and tb.now(2_000_000) == 2_000_000 - tb.offset_us
+
+
+def test_ship_time_rejects_the_future_and_relearns_after_a_run_of_it():
+    tb = ShipTimeBase(max_future_us=50_000, relearn_after=3)
+    tb.learn(1_000_000, 1_000_000)
+    future = [tb.learn(1_000_000 + k, 2_000_000 + k) for k in range(4)]
+    assert future[:3] == [TimeVerdict.FUTURE] * 3 and future[3] is TimeVerdict.RELEARNED
+    assert tb.offset_us == -1_000_000
+    tb.learn(1_000_010, 1_000_000)                        # one good sample resets the run
+    assert tb.learn(1_000_000, 9_000_000) is TimeVerdict.FUTURE
+    tb.follow(5_000_000, 1_000)
+    assert tb.offset_us == 4_999_000
+
+
+# ------------------------------------------------------------------ modes
+
+def test_mode_machine_holds_before_aligned_and_remembers_coasting():
+    log = []
+    mm = ModeMachine(lambda t, text: log.append((t, text)), aligned_hold_us=2_000_000)
+    assert mm.set(0, Mode.COARSE, "start") and not mm.set(1, Mode.COARSE, "again")
+    mm.set(10, Mode.FINE, "first update")
+    mm.check_aligned(1_000_000, True)
+    mm.check_aligned(2_000_000, False)                    # a bad moment restarts the hold
+    mm.check_aligned(2_500_000, True)
+    mm.check_aligned(4_000_000, True)
+    assert mm.mode is Mode.FINE
+    mm.check_aligned(4_500_000, True)
+    assert mm.mode is Mode.ALIGNED
+    mm.set(5_000_000, Mode.COASTING, "master lost")
+    assert mm.before_coast is Mode.ALIGNED and mm.coast_since == 5_000_000
+    assert mm.coasted_longer_than(6_000_001, 1_000_000) and not mm.coasted_longer_than(5_500_000, 1_000_000)
+    mm.master_back(5_600_000, sigma_good=True)
+    assert mm.mode is Mode.ALIGNED
+    mm.check_aligned(5_700_000, False)
+    assert mm.mode is Mode.FINE
+    assert log[0] == (0, "mode WAITING -> COARSE: start") and len(log) == 6
+
+
+def test_mode_machine_back_from_coasting_without_good_sigma_is_fine():
+    mm = ModeMachine(lambda t, text: None, aligned_hold_us=1)
+    mm.set(0, Mode.ALIGNED, "x")
+    mm.set(1, Mode.COASTING, "lost")
+    mm.master_back(2, sigma_good=False)
+    assert mm.mode is Mode.FINE and mm.aligned_since is None
+
+
+# ------------------------------------------------------------------ status flags
+
+def test_event_flags_stay_set_for_the_hold_time_only():
+    fl = StatusFlags(hold_us=1_000_000)
+    steady = SternStatus.IMU_OK
+    assert fl.word(0, steady) == steady
+    fl.mark(SternStatus.FRAME_ERRORS, 100)
+    fl.mark(SternStatus.FAULT, 500_000)
+    assert fl.word(1_000_100, steady) == steady | SternStatus.FRAME_ERRORS | SternStatus.FAULT
+    assert fl.word(1_000_101, steady) == steady | SternStatus.FAULT
+    assert fl.recent(SternStatus.FAULT, 1_500_000) and not fl.recent(SternStatus.FAULT, 1_500_001)
+
+
+# ------------------------------------------------------------------ output scheduler
+
+def test_imu_driven_outputs_follow_the_grid_without_catch_up_bursts():
+    sc = OutputScheduler(10_000, 100_000, 1_000_000)
+    due = [t for t in range(3_000, 60_000, 5_000) if sc.imu_due(t)]
+    assert due == [3_000, 13_000, 23_000, 33_000, 43_000, 53_000]
+    assert not sc.imu_due(58_000) and sc.imu_due(500_000)     # a gap: one output, then the grid
+    assert sc.next_output_tov == 510_000
+    sc.restart()
+    assert sc.imu_due(500_001)
+
+
+def test_tick_fallback_and_low_rate_grids():
+    sc = OutputScheduler(10_000, 100_000, 1_000_000)
+    assert sc.fallback_due(0)
+    sc.sent(0)
+    assert not sc.fallback_due(29_999) and sc.fallback_due(30_000)
+    assert sc.accuracy_due(5) and not sc.accuracy_due(99_999) and sc.accuracy_due(100_000)
+    assert sc.diag_due(5) and sc.next_diag_us == 1_000_000 == next_on_grid(5, 1_000_000)
+
+
+# ------------------------------------------------------------------ IMU gate
+
+def _imu(g, a=(0.0, 0.0, 9.8), t=0):
+    return ImuSample(t, g, a, 20.0, False, False, False, 0)
+
+
+def test_imu_gate_rejects_range_and_jumps_but_not_a_real_shock():
+    gate = ImuGate()
+    ok = _imu((0.01, 0.0, 0.0))
+    assert gate.plausible(ok, None)
+    assert not gate.plausible(_imu((GYRO_MAX * 1.01, 0.0, 0.0)), ok)
+    jump = _imu((0.01 + 2 * GYRO_STEP_MAX, 0.0, 0.0))
+    assert not gate.plausible(jump, ok)              # one sample far from the last accepted one
+    assert gate.plausible(_imu(jump.gyro), ok)       # but a second consistent one passes
+
+
+# ------------------------------------------------------------------ filter-period throttle
+
+def test_engine_throttle_offers_sets_at_the_filter_period():
+    cfg = AlignmentConfig(update_period_s=0.1, master_period_s=0.02)
+    ta = TransferAlignment(cfg)
+    m0 = MasterMeasurement(1_000_000, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+    ta.start(1_000_000, m0, 0.7, 0.1, 0.0)
+    offered = []
+    for k in range(1, 16):
+        ta._due(1_000_000 + 20_000 * k)
+        offered.append(ta.offered)
+    # every fifth 50 Hz set is offered (a filter period less half a master period after the last)
+    assert [k for k, o in enumerate(offered, 1) if o] == [5, 10, 15]
