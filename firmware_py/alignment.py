@@ -192,7 +192,7 @@ class TransferAlignment:
             self.kf = kalman.make_filter("robust", x0, P0, b=cfg.sage_husa_b, r_floor=cfg.r_floor,
                                          r_ceiling=cfg.r_ceiling, gate_prob=cfg.gate_prob)
         else:
-            self.kf = kalman.make_filter(cfg.filter, x0, P0, b=cfg.sage_husa_b, k0=cfg.sage_husa_k0)
+            self.kf = kalman.make_filter(cfg.filter, x0, P0, b=cfg.sage_husa_b, first_k=cfg.sage_husa_first_k)
 
     # ------------------------------------------------------------------ IMU path (hot)
     def on_imu(self, t_us: int, gyro, accel) -> None:

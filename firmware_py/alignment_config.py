@@ -65,7 +65,7 @@ class AlignmentConfig:
     init_vel_sigma: float = 0.1            # m/s, beyond the lever-arm uncertainty
     bias_model_tau_s: float = 3600.0       # filter's Markov tau for eps/nabla (>= the IMU's)
     sage_husa_b: float = 0.98              # fading factor b (paper and robust)
-    sage_husa_k0: int = 0                  # paper: first k of d_k (0 = literal, d_0 = 1)
+    sage_husa_first_k: int = 0             # paper: first k of d_k (0 = literal, d_0 = 1)
     r_floor: float = 0.1                   # robust: adapted R bounds (ratio to nominal)
     r_ceiling: float = 100.0
     gate_prob: float = 0.9999              # robust: chi-square gate probability per group
@@ -103,8 +103,8 @@ class AlignmentConfig:
             bad("update_period_s", "must be within [0.005, 2] s")
         if not 0.0 < self.sage_husa_b < 1.0:
             bad("sage_husa_b", "must be in (0, 1)")
-        if not (isinstance(self.sage_husa_k0, int) and self.sage_husa_k0 >= 0):
-            bad("sage_husa_k0", "must be an integer >= 0")
+        if not (isinstance(self.sage_husa_first_k, int) and self.sage_husa_first_k >= 0):
+            bad("sage_husa_first_k", "must be an integer >= 0")
         if not 0.0 < self.r_floor <= 1.0 <= self.r_ceiling:
             bad("r_floor", "need 0 < r_floor <= 1 <= r_ceiling")
         if not 0.5 < self.gate_prob < 1.0:

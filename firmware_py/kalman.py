@@ -20,14 +20,14 @@ attitude rows 3-5) for NIS and gating.
 Nothing keeps ``R_k`` or ``Q_k`` positive: that is the paper's filter, kept for comparison. Taken
 literally (k = 0 first, so ``d_0 = 1``) the first step sets ``R_1 = e e^T - H P H^T``, a rank-one
 matrix minus a positive definite one, which is indefinite in 6 dimensions; ``Q_1`` likewise when
-P shrinks. ``k0`` (default 0 = literal) starts the weight sequence later, the usual practical
+P shrinks. ``first_k`` (default 0 = literal) starts the weight sequence later, the usual practical
 reading, so the estimator itself can be compared.
 
 ``robust`` (default): Sage-Husa that cannot break.
 
 * Q fixed (Q and R are not jointly identifiable from innovations alone);
 * R diagonal, adapted per channel as a ratio to the nominal R with the fading weight
-  ``d_k = (1-b)/(1-b^(k+1+k0))`` (``k0`` prior samples: the nominal R counts as ``k0`` past
+  ``d_k = (1-b)/(1-b^(k+1+n0))`` (``n0 = prior_count``: the nominal R counts as ``n0`` past
   innovations, so the first innovations cannot pull R to the floor); the squared innovation used
   for adaptation is clipped at ``clip`` x S_ii so one outlier moves R by a bounded factor; a
   negative variance estimate ``e_i^2 - (H P H^T)_ii`` is never used (R keeps its value); the
@@ -156,10 +156,10 @@ class SageHusaPaper(KalmanFilter):
 
     name = "paper"
 
-    def __init__(self, x0, P0, b: float = 0.98, k0: int = 0):
+    def __init__(self, x0, P0, b: float = 0.98, first_k: int = 0):
         super().__init__(x0, P0)
         self.b = b
-        self.k = int(k0)   # 0: literal (d_0 = 1); k0 > 0 starts the fading weights later
+        self.k = int(first_k)   # 0: literal (d_0 = 1); > 0 starts the fading weights later
         self.q = np.zeros(self.n)
         self.Q = None
         self.r = None
@@ -214,7 +214,7 @@ class RobustSageHusa(KalmanFilter):
                  clip: float = 16.0):
         super().__init__(x0, P0)
         self.b = b
-        self.k0 = prior_count
+        self.prior_count = prior_count
         self.r_floor = r_floor
         self.r_ceiling = r_ceiling
         self.gate = tuple(chi2_ppf(gate_prob, g.stop - g.start) for g in GROUPS)
@@ -233,7 +233,7 @@ class RobustSageHusa(KalmanFilter):
         nis = tuple(_nis(e[g], S[g, g]) for g in GROUPS)
         accepted = tuple(bool(v <= gt) for v, gt in zip(nis, self.gate))  # NaN -> rejected
         # ---- R adaptation (uses every innovation: they are the evidence about R)
-        d = (1.0 - self.b) / (1.0 - self.b ** (self.k + 1 + self.k0))
+        d = (1.0 - self.b) / (1.0 - self.b ** (self.k + 1 + self.prior_count))
         s_diag = np.diag(S)
         hph = np.diag(HPH)
         e2 = np.minimum(e * e, self.clip * s_diag)
@@ -258,7 +258,7 @@ def make_filter(name: str, x0, P0, **kw):
     if name == "kf":
         return KalmanFilter(x0, P0)
     if name == "paper":
-        return SageHusaPaper(x0, P0, b=kw.get("b", 0.98), k0=kw.get("k0", 0))
+        return SageHusaPaper(x0, P0, b=kw.get("b", 0.98), first_k=kw.get("first_k", 0))
     if name == "robust":
         return RobustSageHusa(x0, P0, **kw)
     raise ValueError(f"unknown filter {name!r}; expected one of {FILTERS}")

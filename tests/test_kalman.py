@@ -57,7 +57,7 @@ def test_paper_literal_first_step_is_not_positive_definite_and_diverges():
 
 
 def test_paper_with_late_start_estimates_R():
-    f, out = _toy("paper", r_true_scale=4.0, steps=600, p0=1e-3, k0=100)
+    f, out = _toy("paper", r_true_scale=4.0, steps=600, p0=1e-3, first_k=100)
     ratio = np.diag(f.R) / 1e-2
     assert np.all(np.abs(ratio - 4.0) < 1.6)     # tracks the true R (4x nominal)
 
