@@ -101,11 +101,15 @@ class Ticker:
             lateness = now - deadline
             if lateness > self.late_ns:
                 stats.late += 1
+        self._took(k, lateness)
+        return deadline
+
+    def _took(self, k: int, lateness: int) -> None:
+        stats = self.stats
         if lateness > stats.max_lateness_ns:
             stats.max_lateness_ns = lateness
         self._k = k
         stats.ticks += 1
-        return deadline
 
     def next_deadline_ns(self) -> int:
         return self.t0_ns + (self._k + 1) * self.period_ns
@@ -116,13 +120,9 @@ class Ticker:
         now = self._clock() if now_ns is None else now_ns
         k = self._k + 1
         lateness = now - (self.t0_ns + k * self.period_ns)
-        stats = self.stats
         if lateness > self.late_ns:
-            stats.late += 1
-        if lateness > stats.max_lateness_ns:
-            stats.max_lateness_ns = lateness
-        self._k = k
-        stats.ticks += 1
+            self.stats.late += 1
+        self._took(k, lateness)
         return lateness
 
     def skip_missed(self, now_ns: int | None = None) -> int:

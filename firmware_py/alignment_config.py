@@ -15,6 +15,7 @@ from math import radians
 from . import kalman
 from . import measurements as meas
 from .imu_model import ImuNoise, imu_preset
+from .state_blocks import BLOCK_SWITCHES
 
 RATE_SOURCES = ("master", "stern")
 # Physical bounds of the configured priors (the firmware configuration validates against the same
@@ -124,10 +125,8 @@ class AlignmentConfig:
         return cls(filter=a.filter, h_variant=a.h_variant, rate_source=a.rate_source,
                    lever_arm=tuple(a.lever_arm_m), lever_arm_sigma=a.lever_arm_sigma_m,
                    mounting=tuple(a.mounting_rad), mounting_sigma=radians(a.mounting_sigma_deg),
-                   estimate_lever_arm=a.estimate_lever_arm, estimate_mounting=a.estimate_mounting,
-                   estimate_delay=a.estimate_delay, estimate_flexure=a.estimate_flexure,
-                   estimate_gyro_scale=a.estimate_gyro_scale,
-                   estimate_accel_scale=a.estimate_accel_scale,
+                   # the block switches have the same names on both sides (state_blocks.BLOCKS)
+                   **{sw: getattr(a, sw) for sw in BLOCK_SWITCHES},
                    update_period_s=1.0 / rates.filter_hz, master_period_s=1.0 / rates.master_hz,
                    imu=imu_preset(a.imu_grade),
                    master_vel_sigma=a.master_vel_sigma_mps,

@@ -87,3 +87,5 @@ BLOCKS: tuple[Block, ...] = (
           "accel_scale", add_vector),
 )
 BLOCK_NAMES: tuple[str, ...] = tuple(b.name for b in BLOCKS)
+# the configuration switches (AlignmentConfig and config.AlignmentSection use these names)
+BLOCK_SWITCHES: tuple[str, ...] = tuple(dict.fromkeys(b.switch for b in BLOCKS if b.switch))

@@ -53,3 +53,14 @@ def test_shared_bounds_apply_on_both_sides():
     with pytest.raises(ValueError, match="delay"):
         replace(AlignmentConfig(), delay=DELAY_MAX_S + 0.1)
     assert fwcfg.BUS_INTERFACES == __import__("drivers.bus", fromlist=["INTERFACES"]).INTERFACES
+
+
+def test_every_block_switch_is_a_key_on_both_sides():
+    from firmware_py.state_blocks import BLOCK_SWITCHES
+    names = {f.name for f in fields(AlignmentConfig)}
+    section = {f.name for f in fields(fwcfg.AlignmentSection)}
+    assert set(BLOCK_SWITCHES) <= names and set(BLOCK_SWITCHES) <= section
+    c = fwcfg.default_config()
+    for sw in BLOCK_SWITCHES:       # each switch reaches the engine
+        cfg = fwcfg.with_overrides(c, "alignment", **{sw: False})
+        assert getattr(AlignmentConfig.from_firmware(cfg.alignment, cfg.rates), sw) is False
