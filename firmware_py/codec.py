@@ -1,6 +1,7 @@
 """Protocol v1 codec: typed data sets <-> E2E-protected CAN frames, with multi-frame set assembly.
 
-Everything is looked up once in ``Codec.__init__`` from the cantools database: for every message a
+The data sets are specified by signal name in :mod:`firmware_py.set_specs` (encoders and
+builders generated from it). Everything is looked up once in ``Codec.__init__`` from the cantools database: for every message a
 packer and an unpacker are generated from the cantools ``Signal`` definitions (start bit, length,
 sign, scale, offset, [min|max]) as straight-line Python over one ``int.from_bytes``. cantools'
 own ``Message.decode`` costs tens of microseconds per frame, too slow for a 100x real-time replay
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import MethodType
 from typing import Any, Callable
 
 import cantools
@@ -29,63 +31,22 @@ import cantools
 from . import e2e
 from .codec_gen import (FULL_CIRCLE_DEG, UNIT_TO_SI, SignalLayout, make_packer, make_physical_unpacker,  # noqa: F401
                         make_unpacker, signal_layout)
-from .frames import (Diagnostics, ImuSample, MasterMode, MasterNav, MasterPosition, Mode, Reject,
-                     SternAccuracy, SternOutput, SternStatus)
+from .frames import Diagnostics, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy, SternOutput
+# SCHEMA (each message's data signals, in the generated code's order) and SETS come from the
+# signal-name-keyed set specifications
+from .set_specs import ERRORS_A, ERRORS_B, SCHEMA, SETS, compile_sets  # noqa: F401 (re-exported)
 
 E2E_SIGNALS = ("E2E_CRC", "E2E_COUNTER")
 FRAME_LEN = e2e.FRAME_LEN
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 
-# Data signals of every message in the order the unpackers return them (the builders rely on it).
-SCHEMA: dict[str, tuple[str, ...]] = {
-    "IMU_GYRO": ("GYRO_X", "GYRO_Y", "GYRO_Z"),
-    "IMU_ACCEL": ("ACC_X", "ACC_Y", "IMU_TEMP"),
-    "IMU_TIME": ("ACC_Z", "IMU_TOV", "IMU_GYRO_SAT", "IMU_ACC_SAT", "IMU_FAULT", "IMU_SAMPLE_CNT"),
-    "STERN_ATTITUDE": ("ROLL", "PITCH", "HEADING", "ATT_VALID"),
-    "STERN_TIME": ("STERN_TOV", "MODE") + tuple(f"STATUS_{f.name}" for f in SternStatus),
-    "STERN_RATE": ("RATE_X", "RATE_Y", "RATE_Z"),
-    "STERN_ACCURACY": ("ROLL_SIGMA", "PITCH_SIGMA", "HEADING_SIGMA"),
-    "MASTER_TIME": ("MASTER_TOV", "MASTER_MODE", "ATT_VALID", "VEL_VALID", "RATE_VALID", "POS_VALID"),
-    "MASTER_VEL": ("VEL_E", "VEL_N", "VEL_U"),
-    "MASTER_ATT": ("ROLL", "PITCH", "ROLL_PITCH_SIGMA"),
-    "MASTER_HEADING": ("HEADING", "HEADING_SIGMA", "VEL_SIGMA"),
-    "MASTER_RATE": ("RATE_X", "RATE_Y", "RATE_Z"),
-    "MASTER_POS_LAT": ("LATITUDE", "HEIGHT"),
-    "MASTER_POS_LON": ("LONGITUDE", "POS_SIGMA"),
-    "DIAG_GYRO_BIAS": ("GYRO_BIAS_X", "GYRO_BIAS_Y", "GYRO_BIAS_Z"),
-    "DIAG_ACCEL_BIAS": ("ACC_BIAS_X", "ACC_BIAS_Y", "ACC_BIAS_Z"),
-    "DIAG_LEVER_ARM": ("LEVER_ARM_X", "LEVER_ARM_Y", "LEVER_ARM_Z"),
-    "DIAG_MOUNTING": ("MOUNT_ROLL", "MOUNT_PITCH", "MOUNT_HEADING"),
-    "DIAG_INNOVATION": ("NIS_VEL", "NIS_ATT", "R_RATIO_VEL_DB", "R_RATIO_ATT_DB", "REJECTED_UPDATES"),
-    "DIAG_HEALTH": ("OVERRUNS", "LATE_TICKS", "LOOP_LOAD", "MAX_TICK_TIME", "TIME_DELAY"),
-    "DIAG_FRAME_ERRORS_A": ("ERR_UNKNOWN_ID", "ERR_DLC", "ERR_CRC", "ERR_COUNTER", "ERR_RANGE"),
-    "DIAG_FRAME_ERRORS_B": ("ERR_INCOMPLETE", "ERR_STALE", "ERR_TIME", "ERR_LOST"),
-}
-
-# Data sets: frames sent together once per epoch with one alive counter value (the set tag).
-SETS: dict[str, tuple[str, ...]] = {
-    "IMU": ("IMU_GYRO", "IMU_ACCEL", "IMU_TIME"),
-    "MASTER": ("MASTER_TIME", "MASTER_VEL", "MASTER_ATT", "MASTER_HEADING", "MASTER_RATE"),
-    "MASTER_POS": ("MASTER_POS_LAT", "MASTER_POS_LON"),
-    "STERN_OUTPUT": ("STERN_ATTITUDE", "STERN_TIME", "STERN_RATE"),
-    "STERN_ACCURACY": ("STERN_ACCURACY",),
-    "DIAG": ("DIAG_GYRO_BIAS", "DIAG_ACCEL_BIAS", "DIAG_LEVER_ARM", "DIAG_MOUNTING",
-             "DIAG_INNOVATION", "DIAG_HEALTH", "DIAG_FRAME_ERRORS_A", "DIAG_FRAME_ERRORS_B"),
-}
 INBOUND_SETS = ("IMU", "MASTER", "MASTER_POS")
 OUTBOUND_SETS = ("STERN_OUTPUT", "STERN_ACCURACY", "DIAG")
 
 # Signals whose encoder wraps instead of saturating: headings are modulo 360 deg (codec_gen).
 WRAPPING = frozenset({("STERN_ATTITUDE", "HEADING"), ("MASTER_HEADING", "HEADING")})
 
-ERRORS_A = (Reject.UNKNOWN_ID, Reject.DLC, Reject.CRC, Reject.COUNTER, Reject.RANGE)
-ERRORS_B = (Reject.INCOMPLETE, Reject.STALE, Reject.TIME)
-
 _CRC_TABLE = e2e.CRC8_H2F_TABLE
-_MODES = tuple(Mode)
-_MASTER_MODES = tuple(MasterMode)
-_STATUS_SHIFTS = tuple(range(len(SternStatus)))     # STATUS_* signal i is SternStatus bit i
-_STATUS_BITS: dict[int, tuple[int, ...]] = {}        # status word -> its STATUS_* signal values
 
 
 def load_database(path: str | None = None) -> cantools.database.Database:
@@ -187,9 +148,7 @@ class Codec:
 
         self.time_ref_us: int | None = None
         self.stats = CodecStats({n: 0 for n in SCHEMA})
-        builders = {"IMU": self._build_imu, "MASTER": self._build_master, "MASTER_POS": self._build_position,
-                    "STERN_OUTPUT": self._build_output, "STERN_ACCURACY": self._build_accuracy,
-                    "DIAG": self._build_diagnostics}
+        builders = {n: MethodType(f, self) for n, f in _BUILDERS.items()}
         self._rx: dict[int, _RxMessage] = {}
         self._tx: dict[str, _TxMessage] = {}
         self._phys: dict[int, tuple[str, tuple[SignalLayout, ...], Callable]] = {}
@@ -248,44 +207,22 @@ class Codec:
         return out
 
     def encode_imu(self, s: ImuSample) -> list[tuple[int, bytes]]:
-        g, a = s.gyro, s.accel
-        return self._frames("IMU", (
-            g,
-            (a[0], a[1], s.temp_c),
-            (a[2], s.tov_us, s.gyro_sat, s.accel_sat, s.fault, s.sample_count)))
+        return self._frames("IMU", _ENCODERS["IMU"](s))
 
     def encode_master(self, m: MasterNav) -> list[tuple[int, bytes]]:
-        return self._frames("MASTER", (
-            (m.tov_us, m.mode, m.att_valid, m.vel_valid, m.rate_valid, m.pos_valid),
-            m.vel_enu,
-            (m.roll, m.pitch, m.roll_pitch_sigma),
-            (m.heading, m.heading_sigma, m.vel_sigma),
-            m.rate_body))
+        return self._frames("MASTER", _ENCODERS["MASTER"](m))
 
     def encode_position(self, p: MasterPosition) -> list[tuple[int, bytes]]:
-        return self._frames("MASTER_POS", ((p.lat, p.height), (p.lon, p.pos_sigma)))
+        return self._frames("MASTER_POS", _ENCODERS["MASTER_POS"](p))
 
     def encode_output(self, o: SternOutput) -> list[tuple[int, bytes]]:
-        st = int(o.status)
-        bits = _STATUS_BITS.get(st)
-        if bits is None:            # few distinct status words occur: split each once
-            bits = _STATUS_BITS[st] = tuple((st >> i) & 1 for i in _STATUS_SHIFTS)
-        return self._frames("STERN_OUTPUT", (
-            (o.roll, o.pitch, o.heading, o.att_valid),
-            (o.tov_us, o.mode) + bits,
-            o.rate_body))
+        return self._frames("STERN_OUTPUT", _ENCODERS["STERN_OUTPUT"](o))
 
     def encode_accuracy(self, a: SternAccuracy) -> list[tuple[int, bytes]]:
-        return self._frames("STERN_ACCURACY", ((a.roll_sigma, a.pitch_sigma, a.heading_sigma),))
+        return self._frames("STERN_ACCURACY", _ENCODERS["STERN_ACCURACY"](a))
 
     def encode_diagnostics(self, d: Diagnostics) -> list[tuple[int, bytes]]:
-        err = d.frame_errors
-        return self._frames("DIAG", (
-            d.gyro_bias, d.accel_bias, d.lever_arm, d.mounting,
-            (d.nis_vel, d.nis_att, _ratio_db(d.r_ratio_vel), _ratio_db(d.r_ratio_att), d.rejected_updates),
-            (d.overruns, d.late_ticks, d.loop_load, d.max_tick_time, d.time_delay),
-            tuple(err.get(r, 0) for r in ERRORS_A),
-            tuple(err.get(r, 0) for r in ERRORS_B) + (d.lost_frames,)))
+        return self._frames("DIAG", _ENCODERS["DIAG"](d))
 
     def encode_signals(self, name: str, signals: dict[str, float], counter: int | None = None) -> tuple[int, bytes]:
         """Encode one message from DBC physical values through cantools, without range checks
@@ -385,45 +322,6 @@ class Codec:
         self.time_ref_us = t
         return t
 
-    # builders: parts are the unpackers' tuples in SCHEMA order
-    def _build_imu(self, p: list) -> ImuSample:
-        ax, ay, temp = p[1]
-        az, tov, gsat, asat, fault, cnt = p[2]
-        return ImuSample(self._unwrap(tov, self._bits_imu), p[0], (ax, ay, az), temp, gsat, asat, fault, cnt)
-
-    def _build_master(self, p: list) -> MasterNav:
-        tov, mode, att_v, vel_v, rate_v, pos_v = p[0]
-        roll, pitch, rp_sigma = p[2]
-        heading, h_sigma, v_sigma = p[3]
-        return MasterNav(self._unwrap(tov, self._bits_master), p[1], roll, pitch, heading, p[4],
-                         _MASTER_MODES[mode], att_v, vel_v, rate_v, pos_v, rp_sigma, h_sigma, v_sigma)
-
-    def _build_position(self, p: list) -> MasterPosition:
-        lat, height = p[0]
-        lon, sigma = p[1]
-        return MasterPosition(lat, lon, height, sigma)
-
-    def _build_output(self, p: list) -> SternOutput:
-        roll, pitch, heading, valid = p[0]
-        t = p[1]
-        status = 0
-        for i, bit in enumerate(t[2:]):
-            if bit:
-                status |= 1 << i
-        return SternOutput(self._unwrap(t[0], self._bits_stern), roll, pitch, heading, p[2],
-                           _MODES[t[1]], SternStatus(status), valid)
-
-    def _build_accuracy(self, p: list) -> SternAccuracy:
-        return SternAccuracy(*p[0])
-
-    def _build_diagnostics(self, p: list) -> Diagnostics:
-        nis_v, nis_a, rv_db, ra_db, rejected = p[4]
-        overruns, late, load, max_tick, delay = p[5]
-        errors = dict(zip(ERRORS_A, p[6]))
-        errors.update(zip(ERRORS_B, p[7][:3]))
-        return Diagnostics(p[0], p[1], p[2], p[3], nis_v, nis_a, 10.0 ** (rv_db / 10.0), 10.0 ** (ra_db / 10.0),
-                           rejected, overruns, late, load, max_tick, delay, errors, p[7][3])
-
     # ------------------------------------------------------------------ generic (log decoder)
     def decode_signals(self, can_id: int, data: bytes, choices: bool = False) -> dict[str, Any] | None:
         """All signals of a frame in DBC physical units (like cantools ``decode``), no E2E or range
@@ -452,3 +350,7 @@ def _ratio_db(ratio: float) -> float:
     if ratio <= 0.0:
         return -1e9     # saturates at the packer's lowest code
     return 10.0 * math.log10(ratio)
+
+
+# generated from firmware_py/set_specs.py (after _ratio_db, which the DIAG encoder uses)
+_ENCODERS, _BUILDERS = compile_sets(_ratio_db)
