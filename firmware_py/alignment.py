@@ -219,7 +219,19 @@ class TransferAlignment:
         ws[1] += wy * dt
         ws[2] += wz * dt
         fs = nav.fn_sum
-        self.hist.push(t_us, nav.q, nav.v, w, (ws[0], ws[1], ws[2], fs[0], fs[1], fs[2]))
+        # SternHistory.push, inlined: this runs for every IMU sample
+        h = self.hist
+        i = h.newest + 1
+        if i == h.size:
+            i = 0
+        h.newest = i
+        h.t[i] = t_us
+        h.q[i] = nav.q
+        h.v[i] = nav.v
+        h.w[i] = w
+        h.cum[i] = (ws[0], ws[1], ws[2], fs[0], fs[1], fs[2])
+        if h.count < h.size:
+            h.count += 1
 
     def on_position(self, lat: float, lon: float, h: float) -> None:
         """Master position for the Earth model (the stern's own position is not observable)."""

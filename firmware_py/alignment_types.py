@@ -3,6 +3,7 @@ the solution snapshot the firmware loop reads once per output."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 @dataclass(slots=True)
@@ -53,10 +54,10 @@ class Estimates:
     accel_scale: tuple = (0.0,) * 6  # the same for the accelerometers
 
 
-@dataclass(frozen=True, slots=True)
-class Solution:
+class Solution(NamedTuple):
     """What the loop needs from the engine for one output, taken at once
-    (:meth:`firmware_py.alignment.TransferAlignment.solution`)."""
+    (:meth:`firmware_py.alignment.TransferAlignment.solution`). A NamedTuple: immutable and
+    cheap to make (one per output, 100 Hz; a frozen dataclass costs ~1 us more)."""
     attitude: tuple             # corrected stern (roll, pitch, heading), rad, at the asked time
     rate: tuple                 # bias-corrected stern body rate of the last IMU sample, rad/s
     sigma: tuple                # 1-sigma (roll, pitch, heading), rad

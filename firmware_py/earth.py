@@ -29,12 +29,12 @@ def principal_radii(lat, h=0.0):
     return rm + h, rn + h
 
 
-def radii_of_sin(sl: float, h: float) -> tuple[float, float]:
+def radii_of_sin(sl: float, h: float) -> tuple[float, float, float]:
     """Float twin of :func:`principal_radii` from sin(latitude) (hot paths: math, no numpy);
-    the only other place the radii are computed."""
+    the only other place the radii are computed. Returns (R_M + h, R_N + h, 1 - e^2 sin^2 lat)."""
     d = 1.0 - E2 * sl * sl
     rn = A / math.sqrt(d)
-    return rn * (1.0 - E2) / d + h, rn + h
+    return rn * (1.0 - E2) / d + h, rn + h, d
 
 
 def gravity(lat, h=0.0):

@@ -179,7 +179,7 @@ class ErrorModel:
         # step, and numpy's per-call overhead on 3-vectors dominates the arithmetic
         lat, h = float(lat), float(h)
         sl, cl = math.sin(lat), math.cos(lat)
-        rm, rn = earth.radii_of_sin(sl, h)
+        rm, rn, _ = earth.radii_of_sin(sl, h)
         tl = math.tan(lat)
         ve, vn, vu = float(v_n[0]), float(v_n[1]), float(v_n[2])
         wie_y, wie_z = earth.RATE * cl, earth.RATE * sl

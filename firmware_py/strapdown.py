@@ -134,8 +134,7 @@ class Strapdown:
         ve, vn, vu = self.v
         if self.rotating_earth:
             sl, cl = math.sin(lat), math.cos(lat)
-            rmh, rnh = _radii(sl, h)
-            d = 1.0 - _E2 * sl * sl
+            rmh, rnh, d = _radii(sl, h)
             s2 = sl * sl
             g = _GE * (1.0 + _GK * s2) / math.sqrt(d) * (1.0 - (_GH - _GH2 * s2) * h + _GHH * h * h)
             wiey, wiez = _W * cl, _W * sl
@@ -211,6 +210,6 @@ class Strapdown:
         if not self.rotating_earth:
             return (0.0, 0.0, 0.0)
         sl, cl = math.sin(self.lat), math.cos(self.lat)
-        rmh, rnh = _radii(sl, self.h)
+        rmh, rnh, _ = _radii(sl, self.h)
         ve, vn, _ = self.v
         return (-vn / rmh, _W * cl + ve / rnh, _W * sl + ve * sl / (cl * rnh))
