@@ -211,7 +211,7 @@ class Firmware:
         self.stats.frames += 1
         self._clock_us = now_us
         # unwrap times of validity against ship time (the clock until the IMU has taught us the offset)
-        ship_now = self.ship_time(now_us)
+        ship_now = self.time.now(now_us)
         seen = self._seen.get(can_id)
         if seen is not None:
             if data in seen and (data[1] & 0x0F) != self._next_ctr[can_id]:
@@ -258,7 +258,7 @@ class Firmware:
         if sched.accuracy_due(now_us):
             out += self.codec.encode_accuracy(self._accuracy())
         if sched.diag_due(now_us):
-            if self.mode is Mode.ALIGNED and self.ta is not None:   # learned values worth keeping
+            if self.modes.mode is Mode.ALIGNED and self.ta is not None:   # learned values worth keeping
                 self._good_cal = self.ta.calibration()
             out += self.codec.encode_diagnostics(self._diagnostics())
         return out
@@ -322,7 +322,7 @@ class Firmware:
         if self.ta is None:
             return []
         self.ta.on_imu(s.tov_us, s.gyro, s.accel)
-        if self.mode is Mode.FAULT and self.ta.healthy:
+        if self.modes.mode is Mode.FAULT and self.ta.healthy:
             self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
         if self.schedule.imu_due(s.tov_us):
             self._imu_rx_of_output = now_us
@@ -346,7 +346,7 @@ class Firmware:
         self._set_mode(now_us, Mode.WAITING, f"{why}: alignment restarts from the master")
 
     def _on_master(self, now_us: int, m: MasterNav) -> None:
-        ship_now = self.ship_time(now_us)
+        ship_now = self.time.now(now_us)
         if m.tov_us > ship_now + self._max_future_us:
             self._count(Reject.TIME)
             return
@@ -370,7 +370,7 @@ class Firmware:
         if self.ta is None:
             self._try_start(now_us, meas)
             return
-        if self.mode is Mode.COASTING:
+        if self.modes.mode is Mode.COASTING:
             # a short master gap (a lost set or two) should not cost the ALIGNED state
             self.modes.master_back(now_us, self._sigma_good())
         result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
@@ -399,9 +399,9 @@ class Firmware:
                 self.stats.resets += 1
                 self.flags.mark(SternStatus.FAULT, now_us)
                 self._event(now_us, f"filter reset: {self.ta.last_fault}")
-                if self.mode is Mode.ALIGNED:
+                if self.modes.mode is Mode.ALIGNED:
                     self._set_mode(now_us, Mode.FINE, "filter reset")
-        if self.mode is Mode.COARSE:
+        if self.modes.mode is Mode.COARSE:
             self._set_mode(now_us, Mode.FINE, "first filter update")
 
     def _try_start(self, now_us: int, meas: MasterMeasurement) -> None:
@@ -447,7 +447,7 @@ class Firmware:
         if self._last_imu_rx_us is not None and now_us - self._last_imu_rx_us > self._imu_timeout_us:
             self._set_mode(now_us, Mode.FAULT, "no IMU data")
             return
-        if self.mode in (Mode.FINE, Mode.ALIGNED) and self._master_lost(now_us):
+        if self.modes.mode in (Mode.FINE, Mode.ALIGNED) and self._master_lost(now_us):
             self._set_mode(now_us, Mode.COASTING, "master data lost: free inertial")
 
     def _sigma_good(self) -> bool:
@@ -455,7 +455,7 @@ class Firmware:
         return sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
 
     def _check_aligned(self, now_us: int) -> None:
-        if self.ta is None or self.mode not in (Mode.FINE, Mode.ALIGNED):
+        if self.ta is None or self.modes.mode not in (Mode.FINE, Mode.ALIGNED):
             return
         self.modes.check_aligned(now_us, self._sigma_good())
 
@@ -463,15 +463,15 @@ class Firmware:
 
     def _status(self, now_us: int) -> SternStatus:
         st = SternStatus(0)
-        if self.mode is Mode.ALIGNED:
+        if self.modes.mode is Mode.ALIGNED:
             st |= SternStatus.ALIGNED
         if not self._master_lost(now_us):
             st |= SternStatus.MASTER_OK
         if self._last_imu_rx_us is not None and now_us - self._last_imu_rx_us <= self._imu_timeout_us:
             st |= SternStatus.IMU_OK
-        if self.mode is Mode.COASTING:
+        if self.modes.mode is Mode.COASTING:
             st |= SternStatus.COASTING
-        if self.mode is Mode.FAULT:
+        if self.modes.mode is Mode.FAULT:
             st |= SternStatus.FAULT
         if self.health.overruns != self._overruns_seen:
             self._overruns_seen = self.health.overruns
@@ -484,7 +484,7 @@ class Firmware:
 
     def _emit_output(self, now_us: int, imu_driven: bool) -> list[tuple[int, bytes]]:
         self.schedule.sent(now_us)
-        tov = self.ship_time(now_us)
+        tov = self.time.now(now_us)
         if imu_driven and tov - self._last_imu.tov_us > self._max_extrapolation_us:
             # when processing lags (a scheduling hiccup), say when the attitude is really valid
             # rather than extrapolate it far with a rate that no longer holds
@@ -495,7 +495,7 @@ class Firmware:
         valid = False
         roll = pitch = heading = 0.0
         rate = (0.0, 0.0, 0.0)
-        if ta is not None and imu_driven and self.mode in (Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING):
+        if ta is not None and imu_driven and self.modes.mode in (Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING):
             sol = ta.solution(tov)
             roll, pitch, heading = sol.attitude
             rate = sol.rate
@@ -511,7 +511,7 @@ class Firmware:
             self.output_log.append((now_us, self._imu_rx_of_output))
         heading = heading % (2.0 * math.pi)
         out = SternOutput(tov_us=tov, roll=roll, pitch=pitch, heading=heading, rate_body=rate,
-                          mode=self.mode, status=self._status(now_us), att_valid=valid)
+                          mode=self.modes.mode, status=self._status(now_us), att_valid=valid)
         return self.codec.encode_output(out)
 
     def _accuracy(self) -> SternAccuracy:
