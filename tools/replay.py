@@ -43,9 +43,6 @@ class Progress:
 
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 nmea_targets: list[str] = (), n2k_log: str | None = None) -> dict:
-    import cantools
-
-    import dbc
     from drivers.candump import LogWriter, read_rx
     from drivers.firmware_host import replay
     from firmware_py.codec import Codec
@@ -53,11 +50,10 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
 
     with open(in_path, "rb") as fh:
         total = sum(1 for _ in fh)
-    db = cantools.database.load_file(dbc.path())
-    codec = Codec(db, cfg.ids or None)
+    codec = Codec.from_file(None, cfg.ids or None)
     fw = Firmware(cfg, codec)
     from drivers import outputs as outputs_mod
-    outputs = outputs_mod.build(cfg, lambda: Codec(db, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
+    outputs = outputs_mod.build(cfg, lambda: Codec.from_file(None, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
     bar = Progress(total, "replay", progress)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()

@@ -157,9 +157,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args) -> int:
-    import cantools
-
-    import dbc
     from drivers.bus import BusConfig, BusConfigError, CanPort
     from drivers.busretry import TRANSIENT, BusLostWatch, open_with_retry
     from drivers.firmware_host import StopFlag, run_live
@@ -173,7 +170,7 @@ def _run(args) -> int:
         cfg = load(args.config)
         bus = BusConfig(interface=args.interface or cfg.bus.interface, channel=args.channel or cfg.bus.channel,
                         bitrate=cfg.bus.bitrate)
-        codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+        codec = Codec.from_file(None, cfg.ids or None)
     except (ConfigError, BusConfigError, ValueError) as exc:
         log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
         return exitcodes.CONFIG
@@ -303,7 +300,7 @@ def _outputs(cfg, codec, args):
         except (BusConfigError, can.CanError, OSError) as exc:
             raise ValueError(f"NMEA 2000 port {interface}:{channel}: {exc}") from None
     try:
-        return outputs.build(cfg, lambda: Codec(codec.db, cfg.ids or None), args.nmea0183, n2k_port=port)
+        return outputs.build(cfg, lambda: Codec.from_file(None, cfg.ids or None), args.nmea0183, n2k_port=port)
     except BaseException:
         if port is not None:
             port.close()
