@@ -90,7 +90,13 @@ class BusConfigError(ValueError):
     """Invalid bus configuration."""
 
 
-class MulticastOutsideNetnsError(RuntimeError):
+class BusOpenError(can.CanInitializationError):
+    """The bus cannot be opened as configured: no such interface or channel, no permission, no
+    driver. Raised by :func:`open_bus` for every interface, with one line naming the bus, so
+    every command (run, listen, emulate, monitor, ...) can print it and exit 2."""
+
+
+class MulticastOutsideNetnsError(BusOpenError, RuntimeError):
     """udp_multicast was asked for outside a private network namespace."""
 
 
@@ -211,7 +217,18 @@ def multicast_guard(config: BusConfig) -> None:
 
 
 def open_bus(config: BusConfig, filters: list[dict[str, Any]] | None = None) -> can.BusABC:
-    """Create the python-can bus for ``config`` (kernel ``filters`` on SocketCAN only)."""
+    """Create the python-can bus for ``config`` (kernel ``filters`` on SocketCAN only).
+
+    Raises :class:`BusOpenError` (one line naming ``interface:channel``) when it cannot."""
+    try:
+        return _open_bus(config, filters)
+    except BusOpenError:
+        raise
+    except (can.CanError, OSError, ImportError) as exc:
+        raise BusOpenError(f"cannot open CAN bus {config.interface}:{config.channel}: {exc}") from None
+
+
+def _open_bus(config: BusConfig, filters: list[dict[str, Any]] | None) -> can.BusABC:
     if config.interface == "virtual":
         return can.Bus(
             interface="virtual", channel=config.channel,
@@ -219,7 +236,7 @@ def open_bus(config: BusConfig, filters: list[dict[str, Any]] | None = None) -> 
         )
     if config.interface == "socketcan":
         if not os.path.exists(os.path.join(SYS_CLASS_NET, config.channel)):
-            raise can.CanInitializationError(
+            raise BusOpenError(
                 f"SocketCAN interface {config.channel!r} does not exist (create a test one with "
                 f"'ip link add dev {config.channel} type vcan && ip link set up {config.channel}')"
             )

@@ -28,15 +28,50 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def usage() -> str:
     width = max(len(c) for c in COMMANDS)
-    lines = ["usage: shipatt COMMAND [options]   (shipatt COMMAND --help for its options)", "", "commands:"]
+    lines = ["usage: shipatt COMMAND [options]   (shipatt COMMAND --help for its options; shipatt --version)",
+             "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
     return "\n".join(lines)
 
 
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+    try:
+        return dist_version("shipatt")
+    except PackageNotFoundError:   # run from a source tree that was never installed
+        return "unknown (not installed)"
+
+
+def user_error(exc: BaseException) -> str | None:
+    """The one line for an error caused by what the user gave (a file, an option, a bus), or None
+    for a bug (which keeps its traceback). Each command reports its own errors first; this is the
+    net under them, so that no bad input ever ends in a traceback."""
+    from drivers.bus import BusConfigError, BusOpenError
+    from drivers.candump import CandumpFormatError
+    from drivers.outputs import OutputError
+    from firmware_py.config import ConfigError
+    if isinstance(exc, (OutputError, ConfigError, BusOpenError, CandumpFormatError)):
+        return str(exc)
+    if isinstance(exc, BusConfigError):
+        return f"bus (--interface/--channel): {exc}"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not a text file (byte {exc.start} is not {exc.encoding}): give a candump -L log or CSV"
+    if isinstance(exc, OSError) and exc.filename:
+        return f"{exc.filename}: {exc.strerror}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help", "help"):
+    if not argv:
+        print(usage(), file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help", "help"):
         print(usage())
+        return 0
+    if argv[0] == "--version":
+        print(f"shipatt {version()}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
@@ -46,9 +81,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = getattr(importlib.import_module(module), func)(rest)
     except KeyboardInterrupt:
+        from drivers.outputs import interrupted_report
+        for line in interrupted_report() or ["interrupted"]:
+            print(f"shipatt {name}: {line}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `shipatt listen | head`
         return 0
+    except Exception as exc:  # noqa: BLE001 - only user errors are turned into a line, see user_error
+        line = user_error(exc)
+        if line is None:
+            raise
+        print(f"shipatt {name}: {line}", file=sys.stderr)
+        return 2
     return int(rc or 0)
 
 

@@ -140,25 +140,30 @@ class _MessageWriter:
 
 
 def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
-               progress: Callable[[int], None] | None = None, progress_every: int = 20000) -> DecodeStats:
+               progress: Callable[[int], None] | None = None, progress_every: int = 20000,
+               inputs: Iterable[str | Path] = ()) -> DecodeStats:
     """Decode candump frames (``drivers.candump.LogFrame`` iterable) into ``outdir``.
 
-    Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; the
-    files written so far are closed."""
-    codec = codec or Codec.from_file()
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; no
+    file is written then (every file goes under its final name only at the end, and none may be
+    one of ``inputs``)."""
+    from drivers.outputs import Outputs
+    with Outputs(inputs=inputs) as outs:
+        return _decode_log(frames, Path(outdir), codec or Codec.from_file(), progress, progress_every, outs)
+
+
+def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_every: int, outs) -> DecodeStats:
     stats = DecodeStats()
     names = {can_id: codec.name_of(can_id) for can_id in codec.ids.values()}
     for name, can_id in codec.ids.items():
         stats.per_message[name] = MessageCounts(name, can_id)
     stats.per_message = dict(sorted(stats.per_message.items(), key=lambda kv: kv[1].can_id))
-    writers = {name: _MessageWriter(out / f"{name}.csv", codec, name) for name in stats.per_message}
+    writers = {name: _MessageWriter(outs.path(out / f"{name}.csv"), codec, name) for name in stats.per_message}
     from firmware_py.codec import SETS
     set_of = {m: s for s, members in SETS.items() for m in members}
     stats.incomplete_sets = {s: 0 for s in SETS}
     lost_before = dict(codec.stats.lost_frames)
-    rej_fh = open(out / REJECTED_FILE, "w", newline="", encoding="ascii")
+    rej_fh = open(outs.path(out / REJECTED_FILE), "w", newline="", encoding="ascii")
     rej = csv.writer(rej_fh, lineterminator="\n")
     rej.writerow([TIME_COLUMN, "can_id", "message", "reason", "detail", "data"])
     n = 0
@@ -201,7 +206,7 @@ def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
         stats.lines = n
     for name, c in stats.per_message.items():
         c.lost = codec.stats.lost_frames.get(name, 0) - lost_before.get(name, 0)
-    (out / SUMMARY_FILE).write_text(stats.table() + "\n", encoding="ascii")
+    outs.path(out / SUMMARY_FILE).write_text(stats.table() + "\n", encoding="ascii")
     return stats
 
 
@@ -221,6 +226,7 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
     stdout = stdout or sys.stdout
 
     from drivers.candump import CandumpFormatError, read_log
+    from drivers.outputs import OutputError
     from tools.replay import Progress
 
     if not Path(args.log).is_file():
@@ -233,9 +239,12 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         return 2
     bar = Progress(count_lines(args.log), "decode", args.progress)
     try:
-        stats = decode_log(read_log(args.log), args.output, codec, progress=bar)
+        stats = decode_log(read_log(args.log), args.output, codec, progress=bar, inputs=[args.log, args.dbc])
     except CandumpFormatError as exc:
         print(f"shipatt decode: {args.log}: {exc}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)

@@ -187,47 +187,73 @@ def plot(result: CosimResult, arrays, err, path: Path, converge_s: float) -> Pat
 
 
 def main(argv: list[str] | None = None) -> int:
+    from firmware_py.config import AlignmentSection
+    from tools.sim.scenarios import SCENARIOS
+    from tools.sim.sensors import IMU_GRADES
+    default_grade = AlignmentSection().imu_grade      # the firmware's default: one place
     ap = argparse.ArgumentParser(prog="shipatt demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
-    ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, help="ship time, s (default 180)")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--imu", default="adis16470", help="stern IMU grade: adis16465 | adis16470 (default) | consumer")
-    ap.add_argument("--config", default=None, help="firmware TOML configuration")
-    ap.add_argument("--converge", type=float, default=60.0, help="convergence time excluded from the stats, s")
-    ap.add_argument("--realtime", action="store_true", help="pace ship time to the wall clock")
-    ap.add_argument("-o", "--output", default="demo-out", help="directory for the report picture and summary")
+    ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",
+                    help=f"named scenario: {', '.join(SCENARIOS)} (default: %(default)s)")
+    ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, help="ship time, s (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=1, help="random seed (default: %(default)s)")
+    ap.add_argument("--imu-grade", "--imu", dest="imu_grade", default=default_grade, choices=sorted(IMU_GRADES),
+                    metavar="GRADE", help=f"stern IMU grade: {' | '.join(IMU_GRADES)} (default: %(default)s, "
+                    "the firmware's)")
+    ap.add_argument("--config", default=None, help="firmware TOML configuration (default: the built-in one, "
+                    "with the scenario's lever arm and IMU grade)")
+    ap.add_argument("--converge", type=float, default=60.0,
+                    help="convergence time excluded from the stats, s (default: %(default)s)")
+    ap.add_argument("--realtime", action="store_true", help="pace ship time to the wall clock (default: as fast "
+                    "as the CPU allows)")
+    ap.add_argument("-o", "--output", default="demo-out",
+                    help="directory for the report picture and summary (default: %(default)s)")
     args = ap.parse_args(argv)
+    if not args.duration > 0:
+        ap.error(f"--duration {args.duration:g}: must be positive")
+    if not args.converge >= 0:
+        ap.error(f"--converge {args.converge:g}: must be >= 0")
+    if args.duration <= args.converge:
+        ap.error(f"--duration {args.duration:g} s is not longer than --converge {args.converge:g} s: "
+                 "no output would be left to judge")
 
-    from firmware_py.config import default_config, parse_config, with_overrides
+    from drivers.outputs import OutputError, Outputs
+    from firmware_py.config import ConfigError, default_config, with_overrides
+    from tools.configtool import load
     from tools.evaluate import format_summary
     from tools.sim.scenarios import get_scenario
 
-    overrides = {"duration_s": args.duration}
-    if args.imu:
-        overrides["imu_grade"] = args.imu
-    scenario = get_scenario(args.scenario).with_overrides(**overrides)
-    if args.config:
-        cfg = parse_config(Path(args.config).read_text(), args.config)
-    else:
-        # configured as an integrator would: the lever arm from the installation drawing (the
-        # scenario's), the IMU grade from its datasheet; mounting unknown (zero)
-        cfg = with_overrides(default_config(), "alignment", lever_arm_m=list(scenario.lever_arm_m),
-                             imu_grade=scenario.imu_grade)
+    scenario = get_scenario(args.scenario).with_overrides(duration_s=args.duration, imu_grade=args.imu_grade)
+    try:
+        if args.config:
+            cfg = load(args.config)
+        else:
+            # configured as an integrator would: the lever arm from the installation drawing (the
+            # scenario's), the IMU grade from its datasheet; mounting unknown (zero)
+            cfg = with_overrides(default_config(), "alignment", lever_arm_m=list(scenario.lever_arm_m),
+                                 imu_grade=scenario.imu_grade)
+        outs = Outputs(inputs=[args.config])
+        png_path = outs.path(Path(args.output) / "demo_attitude_error.png")
+        summary_path = outs.path(Path(args.output) / "summary.json")
+    except (ConfigError, OutputError) as exc:
+        print(f"shipatt demo: {exc}", file=sys.stderr)
+        return 2
     print(f"shipatt demo: {args.scenario}, {args.duration:.0f} s of ship time, seed {args.seed}, "
-          f"filter {cfg.alignment.filter}{', real time' if args.realtime else ''}", flush=True)
+          f"IMU {scenario.imu_grade}, filter {cfg.alignment.filter}{', real time' if args.realtime else ''}", flush=True)
     result = cosimulate(scenario, args.seed, cfg, realtime=args.realtime,
                         progress=lambda s: print(f"  ... {s:5.0f} s of ship time", flush=True))
     arrays, err, summary = evaluate(result, args.converge)
-    out = Path(args.output)
-    png = plot(result, arrays, err, out / "demo_attitude_error.png", args.converge)
-    fw = result.firmware
-    (out / "summary.json").write_text(json.dumps({
+    with outs:
+        plot(result, arrays, err, png_path, args.converge)
+        fw = result.firmware
+        summary_path.write_text(json.dumps({
         "scenario": args.scenario, "seed": args.seed, "duration_s": args.duration,
         "wall_s": result.wall_s, "frames_in": result.frames_in, "frames_out": result.frames_out,
         "mode_final": fw.mode.name, "accuracy": summary.to_dict(),
-        "frame_errors": {k.name: v for k, v in fw.stats.frame_errors.items()},
-    }, indent=2))
+            "frame_errors": {k.name: v for k, v in fw.stats.frame_errors.items()},
+            "imu_grade": scenario.imu_grade,
+        }, indent=2))
+    png = Path(args.output) / "demo_attitude_error.png"
     print(f"  {result.frames_in} frames in, {result.frames_out} frames out, "
           f"{args.duration:.0f} s of ship time in {result.wall_s:.1f} s "
           f"({args.duration / max(result.wall_s, 1e-9):.0f}x real time); final mode {fw.mode.name}")

@@ -14,70 +14,105 @@ import time
 from pathlib import Path
 
 
+def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> tuple[int, int]:
+    """Send ``(t_us, can_id, data)`` frames (ship-time arrival times, already shifted by
+    ``epoch_us``) when ``clock`` reaches ``epoch_us + (t_us - epoch_us) / speed``: at speed 1 every
+    frame leaves at its time of validity plus the device's configured latency, on the same clock
+    the times of validity were stamped with. Returns (sent, not sent)."""
+    sent = full = 0
+    for t_us, can_id, data in frames:
+        if stop.stop:
+            break
+        due_us = epoch_us + (t_us - epoch_us) / speed
+        delay = (due_us - clock.now_us()) / 1e6
+        if delay > 0:
+            time.sleep(delay)
+        if port.send(can_id, data, timeout=0.005):
+            sent += 1
+        else:
+            full += 1
+    return sent, full
+
+
 def main(argv: list[str] | None = None) -> int:
+    from firmware_py.config import default_config
+    bus = default_config().bus
     ap = argparse.ArgumentParser(prog="shipatt emulate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenario", help="named scenario or scenario TOML file")
-    ap.add_argument("--interface", default="socketcan")
-    ap.add_argument("--channel", default="vcan0")
-    ap.add_argument("--seed", type=int, default=None)
-    ap.add_argument("--duration", type=float, default=None, help="override the scenario duration, s")
-    ap.add_argument("--imu", default=None, help="IMU grade override")
-    ap.add_argument("--speed", type=float, default=1.0, help="ship time per wall time (1 = real time)")
-    ap.add_argument("--lead", type=float, default=0.2, help="start this many seconds after launch")
-    ap.add_argument("-o", "--output", default=None, help="directory for truth.npz, scenario.toml, emulate.json")
+    ap.add_argument("--interface", default=bus.interface,
+                    help="socketcan | virtual | udp_multicast (default: %(default)s)")
+    ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0 (default: %(default)s)")
+    ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 1)")
+    ap.add_argument("--duration", type=float, default=None, help="override the scenario duration, s "
+                    "(default: the scenario's)")
+    ap.add_argument("--imu-grade", "--imu", dest="imu_grade", default=None,
+                    help="IMU grade override (default: the scenario's)")
+    ap.add_argument("--speed", type=float, default=1.0, help="ship time per wall time, 1 = real time "
+                    "(default: %(default)s)")
+    ap.add_argument("--lead", type=float, default=0.2, help="the first frame leaves this many seconds "
+                    "after the bus is open (default: %(default)s)")
+    ap.add_argument("-o", "--output", default=None, help="directory for truth.npz, scenario.toml, "
+                    "emulate.json (default: none written)")
     args = ap.parse_args(argv)
 
-    from drivers.bus import BusConfig, CanPort
+    from drivers.bus import BusConfig, BusConfigError, BusOpenError, CanPort
     from drivers.firmware_host import ShipClock, StopFlag
+    from drivers.outputs import OutputError, Outputs
     from firmware_py.codec import Codec
     from tools.sim.run import inbound_frames, load_scenario, simulate, write_truth
 
+    if not args.speed > 0:
+        ap.error(f"--speed {args.speed}: must be positive")
+    if not args.lead >= 0:
+        ap.error(f"--lead {args.lead}: must be >= 0")
+    if args.duration is not None and not args.duration > 0:
+        ap.error(f"--duration {args.duration}: must be positive")
     try:
         scenario, file_seed = load_scenario(args.scenario)
-    except ValueError as exc:
+        over = {}
+        if args.duration is not None:
+            over["duration_s"] = args.duration
+        if args.imu_grade:
+            over["imu_grade"] = args.imu_grade
+        if over:
+            scenario = scenario.with_overrides(**over)
+        config = BusConfig(interface=args.interface, channel=args.channel)
+    except (ValueError, BusConfigError) as exc:
         print(f"shipatt emulate: {exc}", file=sys.stderr)
         return 2
     seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 1)
-    over = {}
-    if args.duration is not None:
-        over["duration_s"] = args.duration
-    if args.imu:
-        over["imu_grade"] = args.imu
-    if over:
-        scenario = scenario.with_overrides(**over)
-    if args.speed <= 0:
-        print("shipatt emulate: --speed must be positive", file=sys.stderr)
-        return 2
     run = simulate(scenario, seed)
-    clock = ShipClock()
-    epoch_us = clock.now_us() + int(args.lead * 1e6)
-    if args.output:
-        out = Path(args.output)
-        out.mkdir(parents=True, exist_ok=True)
-        write_truth(run.truth, out / "truth.npz", None, run)
-        (out / "scenario.toml").write_text(run.scenario.to_toml(f"emulated scenario, seed {seed}")
-                                           + f"\n[run]\nseed = {seed}\n")
-        (out / "emulate.json").write_text(json.dumps({"epoch_us": epoch_us, "seed": seed,
-                                                      "scenario": scenario.name}, indent=2))
-    stop = StopFlag()
-    codec = Codec.from_file()
-    sent = full = 0
-    print(f"shipatt emulate: {scenario.name}, {scenario.duration_s:.0f} s, seed {seed} on "
-          f"{args.interface}:{args.channel}", file=sys.stderr, flush=True)
-    with CanPort(BusConfig(interface=args.interface, channel=args.channel), receive_ids=[]) as port:
-        wall0 = time.monotonic()
-        for t_us, can_id, data in inbound_frames(run, codec, seed, epoch_us=epoch_us):
-            if stop.stop:
-                break
-            due = wall0 + (t_us - epoch_us) / 1e6 / args.speed + args.lead
-            delay = due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            if port.send(can_id, data, timeout=0.005):
-                sent += 1
-            else:
-                full += 1
+    inputs = [args.scenario] if Path(args.scenario).suffix == ".toml" else []
+    outs = Outputs(inputs=inputs)
+    try:
+        if args.output:
+            out = Path(args.output)
+            write_truth(run.truth, outs.path(out / "truth.npz"), None, run)
+            outs.path(out / "scenario.toml").write_text(
+                run.scenario.to_toml(f"emulated scenario, seed {seed}") + f"\n[run]\nseed = {seed}\n")
+        stop = StopFlag()
+        codec = Codec.from_file()
+        print(f"shipatt emulate: {scenario.name}, {scenario.duration_s:.0f} s, seed {seed} on "
+              f"{args.interface}:{args.channel}", file=sys.stderr, flush=True)
+        with CanPort(config, receive_ids=[]) as port:
+            # the epoch (ship time of the run's t = 0) is taken now that the port is open and the
+            # truth written, on the clock the send schedule uses: frames leave at TOV + latency
+            clock = ShipClock()
+            epoch_us = clock.now_us() + int(args.lead * 1e6)
+            if args.output:
+                outs.path(Path(args.output) / "emulate.json").write_text(json.dumps(
+                    {"epoch_us": epoch_us, "seed": seed, "scenario": scenario.name}, indent=2))
+                outs.commit()   # the truth is complete; a receiver may read it while we send
+            sent, full = send_schedule(inbound_frames(run, codec, seed, epoch_us=epoch_us), port, clock,
+                                       epoch_us, args.speed, stop)
+    except (OutputError, BusOpenError) as exc:
+        outs.abort()
+        print(f"shipatt emulate: {exc}", file=sys.stderr)
+        return 2
+    except BaseException as exc:
+        outs.abort(interrupted=isinstance(exc, KeyboardInterrupt))
+        raise
     print(f"shipatt emulate: sent {sent} frames, {full} not sent (transmit queue full or bus error)",
           file=sys.stderr)
     return 0

@@ -55,33 +55,66 @@ def format_output(o: SternOutput) -> str:
     rate = " ".join(f"{v * DEG:+8.3f}" for v in o.rate_body)
     return (f"tov={o.tov_us / 1e6:.6f} roll={o.roll * DEG:+9.4f} pitch={o.pitch * DEG:+9.4f} "
             f"heading={o.heading * DEG:9.4f} deg rate=[{rate}] deg/s mode={o.mode.name} "
-            f"valid={int(o.att_valid)} status={o.status!s}")
+            f"valid={int(o.att_valid)} status={status_names(o.status)}")
+
+
+def status_names(status) -> str:
+    """STERN_TIME status flags by name (``ALIGNED|MASTER_OK|IMU_OK``), ``-`` when none is set."""
+    return "|".join(f.name for f in type(status) if f in status) or "-"
 
 
 def main(argv: list[str] | None = None) -> int:
+    from firmware_py.config import default_config
+    bus = default_config().bus
     ap = argparse.ArgumentParser(prog="shipatt listen", description=__doc__)
-    ap.add_argument("--interface", default="socketcan", help="socketcan | virtual | udp_multicast")
-    ap.add_argument("--channel", default="can0")
-    ap.add_argument("--count", type=int, default=0, help="stop after this many attitude outputs (0: forever)")
-    ap.add_argument("--every", type=int, default=10, help="print every Nth attitude output (default 10)")
-    ap.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds without frames")
-    ap.add_argument("--log", default=None, help="also write every received output frame to this candump -L log")
+    ap.add_argument("--interface", default=bus.interface,
+                    help="socketcan | virtual | udp_multicast (default: %(default)s)")
+    ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0 (default: %(default)s)")
+    ap.add_argument("--count", type=int, default=0,
+                    help="stop after this many attitude outputs, 0: forever (default: %(default)s)")
+    ap.add_argument("--every", type=int, default=10, help="print every Nth attitude output (default: %(default)s)")
+    ap.add_argument("--timeout", type=float, default=0.0,
+                    help="give up after this many seconds without frames, 0: never (default: %(default)s)")
+    ap.add_argument("--log", default=None, help="also write every received output frame to this candump -L "
+                    "log (default: none)")
     args = ap.parse_args(argv)
+    for name in ("count", "timeout"):
+        if getattr(args, name) < 0:
+            ap.error(f"--{name} must be >= 0")
+    if args.every < 1:
+        ap.error("--every must be >= 1")
 
     import cantools
 
     import dbc
-    from drivers.bus import BusConfig, CanPort
     from drivers.firmware_host import ShipClock, StopFlag
 
     codec = Codec(cantools.database.load_file(dbc.path()))
     rx = Receiver(codec, keep=0)
     stop = StopFlag()
     clock = ShipClock()
-    n = 0
     from drivers.candump import LogWriter
-    log = LogWriter(args.log, channel=args.channel) if args.log else None
+    from drivers.outputs import Outputs
+    outs = Outputs()
+    # the log appears under its name when listen stops (Ctrl-C and SIGTERM stop it cleanly)
+    log = LogWriter(outs.path(args.log), channel=args.channel) if args.log else None
     tap = log.write_frame if log else None
+    try:
+        rc = _listen(args, codec, rx, stop, clock, tap)
+    except BaseException as exc:
+        if log is not None:
+            log.close()
+        outs.abort(interrupted=isinstance(exc, KeyboardInterrupt))
+        raise
+    if log is not None:
+        log.close()
+        outs.commit()
+    return rc
+
+
+def _listen(args, codec, rx, stop, clock, tap) -> int:
+    from drivers.bus import BusConfig, CanPort
+    n = 0
     with CanPort(BusConfig(interface=args.interface, channel=args.channel), receive_ids=codec.outbound_ids(),
                  tap=tap, tap_tx=False) as port:
         idle = 0.0
@@ -107,6 +140,4 @@ def main(argv: list[str] | None = None) -> int:
                       f"heading={r.heading_sigma * DEG:.4f} deg", flush=True)
             elif isinstance(r, Rejection):
                 print(f"rejected frame 0x{r.can_id:03X}: {r.reason.name} {r.detail}", file=sys.stderr)
-    if log is not None:
-        log.close()
     return 0

@@ -487,7 +487,9 @@ def plot_health(a: "Analysis", path: Path) -> Path:
 
 
 def all_plots(a: "Analysis", outbound: "LogScan", inbound: "LogScan | None", outdir: Path,
-              progress: bool | None = None) -> list[Path]:
+              progress: bool | None = None, place=None) -> list[Path]:
+    """Every plot into ``outdir``; ``place(final) -> path to write`` (e.g. ``Outputs.path``, for
+    a temporary name renamed at the end). Returns the final paths."""
     import sys
     jobs = [("attitude.png", lambda p: plot_attitude(a, p)),
             ("attitude_error.png", lambda p: plot_attitude_error(a, p))]
@@ -512,7 +514,9 @@ def all_plots(a: "Analysis", outbound: "LogScan", inbound: "LogScan | None", out
         # short or invalid stretches give empty/NaN slices: the panel stays empty, no warning spam
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            paths.append(fn(outdir / name))
+            final = outdir / name
+            fn(place(final) if place is not None else final)
+            paths.append(final)
     if show:
         sys.stderr.write("\n")
     return paths

@@ -53,7 +53,9 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) 
     t0 = time.perf_counter()
     c0 = time.process_time()    # CPU time too: on a shared machine it varies less than wall time
     channel = "can0"
-    with LogWriter(out_path, channel=channel, flush_every=0) as out:  # buffered: a replay is offline
+    from drivers.outputs import Outputs
+    with Outputs(inputs=[in_path]) as outs, \
+            LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
         n = replay(fw, read_rx(in_path), period_us, out.write, progress=bar)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
@@ -79,11 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
+    from drivers.outputs import OutputError, refuse_inputs
     if not Path(args.input).is_file():
         print(f"shipatt replay: {args.input}: no such file", file=sys.stderr)
         return 2
     try:
+        refuse_inputs([args.output], [args.input, args.config])
         r = replay_file(args.input, args.output, cfg, args.progress)
+    except OutputError as exc:
+        print(f"shipatt replay: {exc}", file=sys.stderr)
+        return 2
     except CandumpFormatError as exc:
         print(f"shipatt replay: {args.input}: {exc}", file=sys.stderr)
         return 2

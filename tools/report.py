@@ -260,12 +260,51 @@ class TruthData:
 
 
 def load_truth(path: str) -> TruthData:
-    with np.load(path) as z:
+    """truth.npz or truth.csv as ``shipatt sim`` writes them; anything else is refused by name."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return _load_truth_csv(p)
+    try:
+        z = np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise ValueError(f"{path}: not a shipatt truth file (truth.npz or truth.csv of shipatt sim): "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    if not hasattr(z, "files"):
+        raise ValueError(f"{path}: not a shipatt truth file (a single array, not truth.npz)")
+    with z:
         missing = {"t_us", "stern_att", "gyro_bias", "accel_bias", "lever_arm", "relative_att"} - set(z.files)
         if missing:
             raise ValueError(f"{path}: not a shipatt truth file (missing {sorted(missing)})")
         return TruthData(z["t_us"].astype(np.int64), z["stern_att"], z["gyro_bias"], z["accel_bias"],
                          z["lever_arm"], z["relative_att"])
+
+
+def _load_truth_csv(path: Path) -> TruthData:
+    from tools.sim.run import TRUTH_COLUMNS
+    names = [c for c, _ in TRUTH_COLUMNS]
+    try:
+        with open(path, encoding="ascii") as fh:
+            header = fh.readline().strip().split(",")
+            if header != names:
+                raise ValueError(f"{path}: not a shipatt truth.csv (header is not the {len(names)} "
+                                 f"columns of shipatt sim, starting {names[:3]})")
+            a = np.loadtxt(fh, delimiter=",", ndmin=2)
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a shipatt truth.csv (not a text file)") from None
+    if a.shape[0] == 0 or a.shape[1] != len(names):
+        raise ValueError(f"{path}: not a shipatt truth.csv ({a.shape[0]} rows of {a.shape[1]} columns)")
+    col = {n: i for i, n in enumerate(names)}
+    rad = math.pi / 180.0
+
+    def cols(*ns):
+        return a[:, [col[n] for n in ns]]
+    return TruthData(
+        np.round(a[:, col["t_s"]] * 1e6).astype(np.int64),
+        cols("stern_roll_deg", "stern_pitch_deg", "stern_heading_deg") * rad,
+        cols("gyro_bias_x_dph", "gyro_bias_y_dph", "gyro_bias_z_dph") * rad / 3600.0,
+        cols("accel_bias_x_mps2", "accel_bias_y_mps2", "accel_bias_z_mps2"),
+        cols("lever_x_m", "lever_y_m", "lever_z_m")[0],
+        cols("rel_roll_deg", "rel_pitch_deg", "rel_heading_deg") * rad)
 
 
 def interp_attitude(t_us: np.ndarray, src_t_us: np.ndarray, src_att: np.ndarray) -> np.ndarray:
@@ -583,13 +622,15 @@ def make_report(out_log: str, outdir: str, truth: str | None = None, inbound: st
     # a log of all traffic holds the master sets too: use them without --inbound
     source = inbound_scan if inbound_scan is not None else outbound
     master = master_data(source) if source.master else None
-    outdir_p.mkdir(parents=True, exist_ok=True)
+    from drivers.outputs import Outputs
     a = analyse(out, master, tr, converge_s)
-    written = plots.all_plots(a, outbound, inbound_scan, outdir_p, progress=progress) if make_plots else []
-    names = [p.name for p in written]
-    s = build_summary(a, inbound_scan, outbound, names)
-    (outdir_p / "summary.json").write_text(json.dumps(s, indent=2, default=_json_default) + "\n")
-    (outdir_p / "summary.md").write_text(summary_markdown(s))
+    with Outputs(inputs=[out_log, truth, inbound, dbc]) as outs:
+        written = (plots.all_plots(a, outbound, inbound_scan, outdir_p, progress=progress, place=outs.path)
+                   if make_plots else [])
+        names = [p.name for p in written]
+        s = build_summary(a, inbound_scan, outbound, names)
+        outs.path(outdir_p / "summary.json").write_text(json.dumps(s, indent=2, default=_json_default) + "\n")
+        outs.path(outdir_p / "summary.md").write_text(summary_markdown(s))
     return s
 
 
@@ -605,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="shipatt report", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("output_log", help="the unit's output log (candump -L), e.g. from shipatt replay")
-    ap.add_argument("--truth", help="truth.npz of shipatt sim (enables errors against truth)")
+    ap.add_argument("--truth", help="truth.npz or truth.csv of shipatt sim (enables errors against truth)")
     ap.add_argument("--inbound", help="inbound log (IMU and master traffic) for the master's attitude and frame "
                     "statistics; not needed when OUTPUT_LOG holds all traffic")
     ap.add_argument("-o", "--output", required=True, help="directory for plots, summary.json, summary.md")

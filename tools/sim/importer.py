@@ -240,28 +240,68 @@ def imported_frames(imu: ImuRecord, master: MasterRecord, codec, imu_latency_us:
         yield t, cid, data
 
 
+def clock_warnings(imu: ImuRecord, master: MasterRecord) -> list[str]:
+    """Why the two files may not be on one clock in seconds: the ranges do not overlap, or the
+    IMU steps look like milliseconds (the firmware would see a 1000x slower IMU)."""
+    out = []
+    def span(t):
+        return f"{t[0] / 1e6:.3f}..{t[-1] / 1e6:.3f} s"
+    if len(imu.t_us) and len(master.t_us) and (imu.t_us[-1] < master.t_us[0] or master.t_us[-1] < imu.t_us[0]):
+        out.append(f"IMU times {span(imu.t_us)} and master times {span(master.t_us)} do not overlap: "
+                   "the two files must share one clock (column t in seconds)")
+    if len(imu.t_us) > 1:
+        step_s = float(np.median(np.diff(imu.t_us))) / 1e6
+        if step_s >= MS_STEP_S:
+            out.append(f"IMU rows are {step_s:g} s apart ({1 / step_s:.3g} Hz): is column t in "
+                       "milliseconds? it must be seconds")
+    return out
+
+
+def _read(reader, path):
+    try:
+        return reader(path)
+    except UnicodeDecodeError as e:
+        raise ImportFormatError(path, 0, f"not a text CSV (byte {e.start} is not UTF-8)") from None
+
+
+#: An IMU row step this long is implausible for a strapdown IMU: column t is likely milliseconds.
+MS_STEP_S = 0.5
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="shipatt import", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("imu_csv")
-    ap.add_argument("master_csv")
-    ap.add_argument("-o", "--output", required=True, help="candump -L log to write")
-    ap.add_argument("--imu-latency-us", type=int, default=300)
+    ap.add_argument("imu_csv", help="IMU.csv (see above)")
+    ap.add_argument("master_csv", help="MASTER.csv (see above)")
+    ap.add_argument("-o", "--output", required=True, help="candump -L log to write (directories created)")
+    ap.add_argument("--imu-latency-us", type=int, default=300,
+                    help="IMU arrival after its time of validity, us (default: %(default)s)")
     ap.add_argument("--master-latency-us", type=int, default=0,
-                    help="master output latency (arrival after the measurement time)")
-    ap.add_argument("--position-rate", type=float, default=10.0, help="position sets per s (0: none)")
-    ap.add_argument("--channel", default="can0")
+                    help="master output latency (arrival after the measurement time), us (default: %(default)s)")
+    ap.add_argument("--position-rate", type=float, default=10.0,
+                    help="position sets per s, 0: none (default: %(default)s)")
+    ap.add_argument("--channel", default="can0", help="channel name written in the log (default: %(default)s)")
     args = ap.parse_args(argv)
+    from drivers.outputs import OutputError, Outputs, refuse_inputs
+    for name in ("imu_latency_us", "master_latency_us"):
+        if getattr(args, name) < 0:
+            ap.error(f"--{name.replace('_', '-')} must be >= 0")
+    if not args.position_rate >= 0:
+        ap.error("--position-rate must be >= 0")
     try:
-        imu = read_imu_csv(args.imu_csv)
-        master = read_master_csv(args.master_csv)
-    except ImportFormatError as e:
+        refuse_inputs([args.output], [args.imu_csv, args.master_csv])
+        imu = _read(read_imu_csv, args.imu_csv)
+        master = _read(read_master_csv, args.master_csv)
+    except (ImportFormatError, OutputError) as e:
         print(f"shipatt import: {e}", file=sys.stderr)
         return 2
+    for w in clock_warnings(imu, master):
+        print(f"shipatt import: warning: {w}", file=sys.stderr)
     from drivers.candump import LogWriter
     from tools.sim.run import _make_codec
     n = 0
-    with LogWriter(args.output, args.channel, flush_every=0) as w:
+    with Outputs(inputs=[args.imu_csv, args.master_csv]) as outs, \
+            LogWriter(outs.path(args.output), args.channel, flush_every=0) as w:
         for t, cid, data in imported_frames(imu, master, _make_codec(), args.imu_latency_us,
                                             args.master_latency_us, args.position_rate):
             w.write(t, cid, data)

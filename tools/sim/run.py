@@ -397,28 +397,27 @@ def write_truth(truth: Truth, npz_path: Path, csv_path: Path | None, run: "SimRu
                    header=",".join(c for c, _ in TRUTH_COLUMNS), comments="")
 
 
-def write_outputs(run: SimRun, outdir, codec, csv: bool = True) -> dict[str, Path]:
-    """bus.log (candump -L), truth.npz (+ truth.csv), scenario.toml in ``outdir``."""
+def write_outputs(run: SimRun, outdir, codec, csv: bool = True, inputs=()) -> dict[str, Path]:
+    """bus.log (candump -L), truth.npz (+ truth.csv), scenario.toml in ``outdir`` (created if
+    missing); every file appears under its final name only once all are written, and none may be
+    one of ``inputs`` (e.g. the scenario TOML the run came from)."""
     from drivers.candump import LogWriter
+    from drivers.outputs import Outputs
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
     paths = {"bus_log": outdir / "bus.log", "truth_npz": outdir / "truth.npz",
              "scenario": outdir / "scenario.toml"}
     if csv:
         paths["truth_csv"] = outdir / "truth.csv"
-    writer = LogWriter(str(paths["bus_log"]), flush_every=0)
-    try:
-        for t_us, can_id, data in inbound_frames(run, codec, run.seed):
-            writer.write(t_us, can_id, data)
-    finally:
-        close = getattr(writer, "close", None)
-        if close:
-            close()
-    write_truth(run.truth, paths["truth_npz"], paths.get("truth_csv"), run)
-    header = (f"shipatt simulator scenario {run.scenario.name!r}; reproduce with\n"
-              f"  shipatt sim {paths['scenario'].name} --seed {run.seed}")
-    text = run.scenario.to_toml(header) + f"\n[run]\nseed = {run.seed}\n"
-    paths["scenario"].write_text(text)
+    with Outputs(inputs=inputs) as outs:
+        tmp = {k: outs.path(p) for k, p in paths.items()}
+        with LogWriter(str(tmp["bus_log"]), flush_every=0) as writer:
+            for t_us, can_id, data in inbound_frames(run, codec, run.seed):
+                writer.write(t_us, can_id, data)
+        write_truth(run.truth, tmp["truth_npz"], tmp.get("truth_csv"), run)
+        header = (f"shipatt simulator scenario {run.scenario.name!r}; reproduce with\n"
+                  f"  shipatt sim {paths['scenario'].name} --seed {run.seed} -o DIR")
+        text = run.scenario.to_toml(header) + f"\n[run]\nseed = {run.seed}\n"
+        tmp["scenario"].write_text(text)
     return paths
 
 
@@ -449,11 +448,14 @@ def main_sim(argv=None) -> int:
                                  "truth and scenario file (see docs/simulator.md).")
     ap.add_argument("scenario", help=f"named scenario ({', '.join(SCENARIOS)}) or a scenario .toml")
     ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 0)")
-    ap.add_argument("-o", "--outdir", required=True, help="output directory")
+    ap.add_argument("-o", "--output", help="output directory (created if missing; required)")
+    ap.add_argument("--outdir", dest="output", help=argparse.SUPPRESS)   # old spelling, kept for scripts
     ap.add_argument("--duration", type=float, default=None, help="override duration_s")
     ap.add_argument("--imu-grade", default=None, help="override the stern IMU grade")
     ap.add_argument("--no-csv", action="store_true", help="write truth.npz only")
     args = ap.parse_args(argv)
+    if args.output is None:
+        ap.error("the following arguments are required: -o/--output")
     try:
         sc, file_seed = load_scenario(args.scenario)
         kw = {}
@@ -467,8 +469,17 @@ def main_sim(argv=None) -> int:
         print(f"shipatt sim: {e}", file=sys.stderr)
         return 2
     seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 0)
+    from drivers.outputs import OutputError, refuse_inputs
+    scenario_file = args.scenario if args.scenario not in SCENARIOS else None
+    out = Path(args.output)
+    try:
+        refuse_inputs([out / "bus.log", out / "truth.npz", out / "truth.csv", out / "scenario.toml"],
+                      [scenario_file])
+    except OutputError as e:
+        print(f"shipatt sim: {e}", file=sys.stderr)
+        return 2
     run = simulate(sc, seed)
-    paths = write_outputs(run, args.outdir, _make_codec(), csv=not args.no_csv)
+    paths = write_outputs(run, out, _make_codec(), csv=not args.no_csv, inputs=[scenario_file])
     for k, p in paths.items():
         print(f"{k}: {p}")
     return 0

@@ -1,0 +1,120 @@
+"""Files a command writes: never over an input, never half-written under the final name.
+
+Every writing command goes through :class:`Outputs`:
+
+- each final path is checked against the command's inputs (same path or same inode, through
+  hard links and symlinks) before anything is opened: ``shipatt replay X -o X`` must not truncate
+  the sea-trial log X;
+- each file is written to a temporary name in the final directory (created if missing) and
+  renamed over the final name by :meth:`Outputs.commit` (``os.replace``: atomic on POSIX), so a
+  crash or Ctrl-C never leaves a half file that looks complete;
+- on Ctrl-C (``KeyboardInterrupt``) what was written so far is kept as ``NAME.partial`` and
+  recorded in :data:`INTERRUPTED`, which the ``shipatt`` entry point prints on stderr; on any
+  other error the temporary files are removed.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable
+
+PARTIAL_SUFFIX = ".partial"
+#: ``(final path, partial path or None, bytes)`` of every output cut short by Ctrl-C in this process.
+INTERRUPTED: list[tuple[Path, Path | None, int]] = []
+
+
+class OutputError(ValueError):
+    """An output that would overwrite an input, or cannot be created."""
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """True when ``a`` and ``b`` name the same file (path, symlink or hard link)."""
+    pa, pb = Path(a), Path(b)
+    try:
+        if pa.resolve() == pb.resolve():
+            return True
+        return pa.exists() and pb.exists() and os.path.samefile(pa, pb)
+    except OSError:
+        return False
+
+
+def refuse_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike | None]) -> None:
+    """Raise :class:`OutputError` if any output is one of the inputs."""
+    ins = [i for i in inputs if i is not None]
+    for out in outputs:
+        for i in ins:
+            if same_file(out, i):
+                raise OutputError(f"{out}: is the input {i}; refusing to overwrite it (choose another -o)")
+
+
+class Outputs:
+    """A command's output files, committed together at the end (a context manager).
+
+    ``with Outputs(inputs=[log]) as outs: p = outs.path("dir/out.log"); write to p`` writes to a
+    temporary ``p`` and renames it to ``dir/out.log`` when the block ends without an exception.
+    """
+
+    def __init__(self, inputs: Iterable[str | os.PathLike | None] = ()) -> None:
+        self.inputs = [i for i in inputs if i is not None]
+        self._files: dict[Path, Path] = {}        # final -> temporary
+
+    def path(self, final: str | os.PathLike) -> Path:
+        """The temporary path to write instead of ``final`` (same directory, same suffix, so
+        e.g. numpy's savez does not append another ``.npz``)."""
+        final_p = Path(final)
+        refuse_inputs([final_p], self.inputs)
+        if final_p.is_dir():
+            raise OutputError(f"{final_p}: is a directory, not a file")
+        try:
+            final_p.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{final_p.parent}: cannot create the output directory: {exc.strerror}") from None
+        if final_p in self._files:
+            return self._files[final_p]
+        tmp = final_p.with_name(f".{final_p.stem}.tmp{os.getpid()}{final_p.suffix}")
+        self._files[final_p] = tmp
+        return tmp
+
+    def commit(self) -> list[Path]:
+        done = []
+        for final, tmp in self._files.items():
+            if tmp.exists():
+                os.replace(tmp, final)
+                done.append(final)
+        self._files.clear()
+        return done
+
+    def abort(self, interrupted: bool = False) -> None:
+        for final, tmp in self._files.items():
+            if not tmp.exists():
+                continue
+            size = tmp.stat().st_size
+            if interrupted and size:
+                partial = final.with_name(final.name + PARTIAL_SUFFIX)
+                os.replace(tmp, partial)
+                INTERRUPTED.append((final, partial, size))
+            else:
+                tmp.unlink()
+                if interrupted:
+                    INTERRUPTED.append((final, None, 0))
+        self._files.clear()
+
+    def __enter__(self) -> "Outputs":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort(interrupted=issubclass(exc_type, KeyboardInterrupt))
+
+
+def interrupted_report() -> list[str]:
+    """Lines for stderr after a Ctrl-C: what was and was not written."""
+    lines = []
+    for final, partial, size in INTERRUPTED:
+        if partial is not None:
+            lines.append(f"interrupted: {final} not written; the {size} bytes written so far are in {partial}")
+        else:
+            lines.append(f"interrupted: {final} not written (nothing written yet)")
+    return lines
