@@ -24,7 +24,6 @@ asks for the learned one (:meth:`Firmware.calibration`): the firmware itself doe
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
 from dataclasses import replace as dc_replace
@@ -33,6 +32,7 @@ from . import calibration as calmod
 from .alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
 from .codec import Codec, Rejection
 from .config import FirmwareConfig
+from .inbound import ReplayGuard
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
 
@@ -49,7 +49,6 @@ GYRO_MAX = 150.0 * DEG          # rad/s
 GYRO_STEP_MAX = 0.5             # rad/s between consecutive samples (~29 deg/s)
 ACCEL_STEP_MAX = 30.0           # m/s^2 between consecutive samples (~3 g: slamming shocks pass)
 IMU_RESTART_GAP_US = 1_000_000  # an IMU gap this long: the strapdown cannot bridge it, re-align
-REPLAY_WINDOW_US = 20_000_000  # an inbound frame identical to one accepted this recently is a replay
 WARM_SIGMA_SCALE = 0.3
 # a stern attitude this far from master x mounting, for this long, is no longer an error the
 # filter can correct (its gate rejects every attitude update): align again on the master, which
@@ -139,17 +138,7 @@ class Firmware:
         self._last_raw_imu: ImuSample | None = None  # newest sample received (accepted or not)
         self._imu_back_rejects = 0
         self._diverged_since: int | None = None
-        # replay guard: the E2E counter only catches an immediate repeat; an old frame replayed
-        # passes CRC and counter and would break the set being assembled. A frame identical to
-        # one accepted within REPLAY_WINDOW_US is a replay if it is out of counter sequence, or
-        # if it is an IMU frame at all: sensor noise makes every IMU frame unique, while slow
-        # master signals (longitude, heading) legitimately repeat, in sequence.
-        self._seen: dict[int, dict[bytes, int]] = {i: {} for i in codec.inbound_ids()}
-        self._next_ctr: dict[int, int] = {i: -1 for i in codec.inbound_ids()}
-        imu_names = ("IMU_GYRO", "IMU_ACCEL", "IMU_TIME")
-        for i in [codec.ids[n] for n in imu_names if n in codec.ids]:
-            self._next_ctr[i] = -2          # never equals a counter: any duplicate is a replay
-        self._seen_fifo: deque[tuple[int, int, bytes]] = deque()
+        self._inbound = ReplayGuard(codec)           # replayed frames out, genuine repeats in (inbound.py)
         self._recent: dict[SternStatus, int | None] = {
             f: None for f in (SternStatus.OVERRUN, SternStatus.FRAME_ERRORS, SternStatus.IMU_SATURATED,
                               SternStatus.UPDATE_REJECTED, SternStatus.TIME_INVALID)}
@@ -216,6 +205,7 @@ class Firmware:
         try:
             self._restart_alignment(now_us, "internal error")
             self.codec.reset_rx()
+            self._inbound.reset()
         except Exception:   # noqa: BLE001 - the last line of defence must not raise either
             self.ta = None
 
@@ -224,23 +214,21 @@ class Firmware:
         # unwrap times of validity against ship time (the clock until the IMU has taught us the offset)
         self._clock_us = now_us
         self.codec.time_ref_us = self.ship_time(now_us)
-        seen = self._seen.get(can_id)
-        if seen is not None:
-            if data in seen and (data[1] & 0x0F) != self._next_ctr[can_id]:
-                self._count(Reject.COUNTER)     # a duplicated (replayed) frame
-                return []
-            fifo = self._seen_fifo
-            while fifo and now_us - fifo[0][0] > REPLAY_WINDOW_US:
-                _, old_id, old = fifo.popleft()
-                self._seen[old_id].pop(old, None)
+        admitted = self._inbound.admit(now_us, can_id, data)
+        if admitted is None:
+            return self._decode(now_us, can_id, data)
+        for _ in self._inbound.drain_replays():
+            self._count(Reject.COUNTER)     # a replayed frame
+        out: list[tuple[int, bytes]] = []
+        for _t, i, d in admitted:
+            out += self._decode(now_us, i, d)
+        return out
+
+    def _decode(self, now_us: int, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
         result = self.codec.decode(can_id, data)
-        if seen is not None and (result is None or not isinstance(result, Rejection)
-                                 or result.reason is Reject.INCOMPLETE):
+        if result is None or not isinstance(result, Rejection) or result.reason is Reject.INCOMPLETE:
             # accepted by the codec (an INCOMPLETE rejection still accepted this frame)
-            seen[data] = now_us
-            self._seen_fifo.append((now_us, can_id, data))
-            if self._next_ctr[can_id] != -2:
-                self._next_ctr[can_id] = (data[1] + 1) & 0x0F
+            self._inbound.accepted(now_us, can_id, data)
         if result is None:
             return []
         if isinstance(result, Rejection):

@@ -174,25 +174,55 @@ def hostile_mix(frames: list, n_hostile: int, seed: int, codec: Codec) -> tuple[
 
 
 class CheckingFirmware:
-    """Proxy that checks, per hostile frame, that it was counted under the expected reason."""
+    """Proxy that checks, per hostile frame, that it was counted under the expected reason.
+
+    The replay guard may hold a repeated frame back until its set is decided (firmware_py/inbound.py):
+    such a frame is judged at a later frame, so a COUNTER expected for it is checked against the
+    frames the guard judged replays by the end of the run, and the COUNTER of a frame judged during
+    another frame's call is not charged to that other frame."""
 
     def __init__(self, fw: Firmware, hostile: list[Hostile]):
         self.fw = fw
         self.expect = {id(h.frame): h for h in hostile}
-        self.mismatches: list[tuple[Hostile, dict]] = []
+        self._mismatches: list[tuple[Hostile, dict]] = []
+        self._deferred: dict[tuple[int, int, bytes], Hostile] = {}
+        self.judged: set[tuple[int, int, bytes]] = set()
+        self._judged_now: list[tuple[int, int, bytes]] = []
         self.checked = 0
         self._current = None
+        guard = fw._inbound
+        drain = guard.drain_replays
+
+        def recording_drain():
+            r = drain()
+            self._judged_now += r
+            self.judged.update(r)
+            return r
+        guard.drain_replays = recording_drain
+
+    @property
+    def mismatches(self) -> list[tuple[Hostile, dict]]:
+        return self._mismatches + [(h, {}) for k, h in self._deferred.items() if k not in self.judged]
 
     def on_frame(self, t_us, can_id, data):
         h = self.expect.get(id(self._current)) if self._current is not None else None
         before = dict(self.fw.stats.frame_errors) if h is not None and h.expect is not None else None
+        self._judged_now = []
         out = self.fw.on_frame(t_us, can_id, data)
         if before is not None:
             after = self.fw.stats.frame_errors
             delta = {r: after[r] - before[r] for r in after if after[r] != before[r]}
+            me = (t_us, can_id, data)
+            others = sum(1 for j in self._judged_now if j != me)
+            if others:
+                delta[Reject.COUNTER] -= others
+                if not delta[Reject.COUNTER]:
+                    del delta[Reject.COUNTER]
             self.checked += 1
-            if delta != {h.expect: 1}:
-                self.mismatches.append((h, delta))
+            if delta == {} and h.expect is Reject.COUNTER:
+                self._deferred[me] = h
+            elif delta != {h.expect: 1}:
+                self._mismatches.append((h, delta))
         return out
 
     def on_tick(self, t_us):

@@ -12,7 +12,7 @@ from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 
 DEG = math.pi / 180.0
 NAMES = ["paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
-         "ship-flexure", "ship-dropouts"]
+         "ship-flexure", "ship-dropouts", "ship-quay"]
 
 
 @pytest.fixture(scope="module")

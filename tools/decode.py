@@ -8,8 +8,9 @@ the file. Only frames that pass the receive checks are written: E2E CRC, alive c
 repeated) and DBC [min|max]. Frames that fail go to ``DIR/rejected.csv`` with the reason,
 ``DIR/decode_summary.txt`` holds the per-message counts (also printed).
 
-The checks are the firmware codec's (``firmware_py.codec.Codec.decode``), so the counts here are
-what the unit itself would count for the same traffic.
+The checks are the firmware's own (its replay guard, ``firmware_py.inbound.ReplayGuard``, then
+its codec, ``firmware_py.codec.Codec.decode``), so the counts here are what the unit itself counts
+for the same traffic (tests/test_inbound.py compares them over hostile traffic).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from typing import IO, Callable, Iterable
 
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Reject
+from firmware_py.inbound import ReplayGuard
 
 TIME_COLUMN = "log_time_s"
 REJECTED_FILE = "rejected.csv"
@@ -166,6 +168,28 @@ def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_ev
     rej_fh = open(outs.path(out / REJECTED_FILE), "w", newline="", encoding="ascii")
     rej = csv.writer(rej_fh, lineterminator="\n")
     rej.writerow([TIME_COLUMN, "can_id", "message", "reason", "detail", "data"])
+    # the unit's own replay guard in front of the codec: the counts are the unit's
+    guard = ReplayGuard(codec)
+
+    def reject(t: int, can_id: int, data: bytes, reason: str, detail: str) -> None:
+        name = names[can_id]
+        counts = stats.per_message[name]
+        counts.rejected[reason] = counts.rejected.get(reason, 0) + 1
+        rej.writerow([f"{t // 1_000_000}.{t % 1_000_000:06d}", f"{can_id:#05x}", name, reason,
+                      detail, data.hex().upper()])
+
+    def one(t: int, can_id: int, data: bytes) -> None:
+        r = codec.decode(can_id, data)
+        if isinstance(r, Rejection) and r.reason in FRAME_REJECTS:
+            reject(t, can_id, data, r.reason.name, r.detail)
+            return
+        guard.accepted(t, can_id, data)
+        name = names[can_id]
+        if isinstance(r, Rejection):    # INCOMPLETE: an earlier set of this frame's set
+            stats.incomplete_sets[set_of[name]] += 1
+        stats.per_message[name].written += 1
+        writers[name].write(t, codec.decode_signals(can_id, data).values())
+
     n = 0
     try:
         for f in frames:
@@ -186,19 +210,16 @@ def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_ev
             if name is None:
                 stats.unknown_ids[f.can_id] = stats.unknown_ids.get(f.can_id, 0) + 1
                 continue
-            counts = stats.per_message[name]
-            counts.frames += 1
-            r = codec.decode(f.can_id, f.data)
-            if isinstance(r, Rejection) and r.reason in FRAME_REJECTS:
-                reason = r.reason.name
-                counts.rejected[reason] = counts.rejected.get(reason, 0) + 1
-                rej.writerow([f"{t // 1_000_000}.{t % 1_000_000:06d}", f"{f.can_id:#05x}", name, reason,
-                              r.detail, f.data.hex().upper()])
+            stats.per_message[name].frames += 1
+            admitted = guard.admit(t, f.can_id, f.data)
+            if admitted is None:
+                one(t, f.can_id, f.data)
                 continue
-            if isinstance(r, Rejection):    # INCOMPLETE: an earlier set of this frame's set
-                stats.incomplete_sets[set_of[name]] += 1
-            counts.written += 1
-            writers[name].write(t, codec.decode_signals(f.can_id, f.data).values())
+            for rt, rid, rdata in guard.drain_replays():
+                reject(rt, rid, rdata, Reject.COUNTER.name, "replay: repeats a frame accepted "
+                       "recently, out of its set's counter sequence or time of validity")
+            for ft, fid, fdata in admitted:
+                one(ft, fid, fdata)
     finally:
         for w in writers.values():
             w.close()

@@ -267,9 +267,20 @@ def _ship_dropouts() -> Scenario:
     return sc
 
 
+def _ship_quay() -> Scenario:
+    # moored: no way on, a gentle harbour swell. The IMU sees little more than its own noise, so
+    # consecutive frames often quantize to the same bytes (the replay guard must keep them all).
+    ship = ShipParams(sea_state=1, speed_mps=0.0, roll_amp_rad=0.3 * DEG, roll_period_s=8.0,
+                      pitch_amp_rad=0.1 * DEG, pitch_period_s=6.0, yaw_amp_rad=0.05 * DEG,
+                      yaw_period_s=20.0, heave_amp_m=0.05, heave_period_s=6.0, surge_amp_m=0.02,
+                      surge_period_s=30.0, sway_amp_m=0.03, sway_period_s=25.0)
+    return Scenario(name="ship-quay", description="moored at the quay: no speed, roll 0.3 deg, "
+                    "pitch 0.1 deg, heave 5 cm (harbour swell)", ship=ship)
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _paper_vehicle_1(), _paper_vehicle_2(), _ship(3), _ship(4), _ship(5), _ship(6),
-    _ship_flexure(), _ship_dropouts())}
+    _ship_flexure(), _ship_dropouts(), _ship_quay())}
 
 
 def get_scenario(name: str) -> Scenario:
