@@ -46,6 +46,11 @@ _FAST_BODY = r"\(([0-9]+)\.([0-9]{6})\) ([A-Za-z0-9_.\-]+) ([0-9A-F]{3})#((?:[0-
 _FAST_LINE = re.compile(_FAST_BODY + r"\n?\Z")
 _FAST_LINES = re.compile("^" + _FAST_BODY + "$", re.MULTILINE)
 _CHUNK_LINES = 2048
+_SHOWN_CHARS = 60       # of a bad line, in an error message (a binary "line" can be kilobytes)
+_FIRST_SHOWN = 5        # bad line numbers named in a SkippedLines summary
+# Lines are read with undecodable bytes kept as surrogates, so a binary or non-ASCII file gives a
+# bad line (with its number) rather than a UnicodeDecodeError.
+_ERRORS = "surrogateescape"
 
 
 class CandumpFormatError(ValueError):
@@ -56,7 +61,29 @@ class CandumpFormatError(ValueError):
         self.text = text
         self.reason = reason
         where = f"line {lineno}: " if lineno else ""
-        super().__init__(f"{where}{reason}: {text.rstrip()!r}")
+        shown = text.rstrip()
+        shown = shown if len(shown) <= _SHOWN_CHARS else shown[:_SHOWN_CHARS] + "..."
+        super().__init__(f"{where}{reason}: {shown!r}")
+
+
+class SkippedLines:
+    """Bad lines a lenient reader skipped: after a sea trial the last line is often cut (candump
+    killed, power lost) and a few lines may be garbage; the frames around them are good."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.first: list[CandumpFormatError] = []
+
+    def add(self, exc: CandumpFormatError) -> None:
+        self.count += 1
+        if len(self.first) < _FIRST_SHOWN:
+            self.first.append(exc)
+
+    def summary(self, path: str | os.PathLike) -> str:
+        """One line for stderr, naming the file and the first bad lines."""
+        lines = ", ".join(str(e.lineno) for e in self.first) + (", ..." if self.count > len(self.first) else "")
+        return (f"{path}: skipped {self.count} bad line{'s' if self.count != 1 else ''} (line {lines}; "
+                f"first: {self.first[0].reason}); --strict refuses such a log")
 
 
 @dataclass(slots=True, frozen=True)
@@ -121,6 +148,8 @@ def parse_line(line: str, lineno: int = 0) -> LogFrame:
     if m is not None:
         sec, us, channel, ident, payload = m.groups()
         return LogFrame(int(sec) * US_PER_S + int(us), channel, int(ident, 16), bytes.fromhex(payload))
+    if not line.isascii():
+        raise CandumpFormatError(lineno, line, "not ASCII text (a binary file?)")
     toks = line.split()
     if len(toks) == 4 and toks[3] in _DIRECTION_MARKERS:
         toks = toks[:3]
@@ -193,8 +222,10 @@ class RxFrame:
         return f"RxFrame(t_us={self.t_us}, channel={self.channel!r}, can_id={self.can_id:#x}, data={self.data!r})"
 
 
-def iter_lines(stream: Iterable[str], first_lineno: int = 1, _make=LogFrame) -> Iterator[LogFrame]:
-    """Parse frames from an open text stream, skipping blank lines."""
+def iter_lines(stream: Iterable[str], first_lineno: int = 1, _make=LogFrame,
+               skipped: SkippedLines | None = None) -> Iterator[LogFrame]:
+    """Parse frames from an open text stream, skipping blank lines. A bad line raises
+    :class:`CandumpFormatError`, or with ``skipped`` is counted there and skipped."""
     # Hot path of every replay: lines are taken in chunks and matched with one multi-line regex;
     # when every line of a chunk is a common well-formed frame (the usual case) the frames are
     # built straight from the match groups, otherwise the chunk goes line by line through
@@ -220,31 +251,51 @@ def iter_lines(stream: Iterable[str], first_lineno: int = 1, _make=LogFrame) -> 
             for k, line in enumerate(lines, lineno):
                 if line.isspace() or not line:
                     continue
-                yield parse_line(line, k)
+                if skipped is None:
+                    yield parse_line(line, k)
+                    continue
+                try:
+                    f = parse_line(line, k)
+                except CandumpFormatError as exc:
+                    skipped.add(exc)
+                    continue
+                yield f
         lineno += len(lines)
 
 
-def read_log(path: str | os.PathLike[str] | IO[str]) -> Iterator[LogFrame]:
+def read_log(path: str | os.PathLike[str] | IO[str], skipped: SkippedLines | None = None) -> Iterator[LogFrame]:
     """Frames of a candump -L log (a path or an open text stream), in file order.
 
-    Blank lines are skipped; a bad line raises :class:`CandumpFormatError` naming its line number.
+    Blank lines are skipped; a bad line raises :class:`CandumpFormatError` naming its line number,
+    or, with ``skipped``, is counted there and skipped (a log cut short, a few garbage lines).
     """
     if isinstance(path, (str, os.PathLike)):
-        with open(path, "r", encoding="ascii", newline=None) as fh:
-            yield from iter_lines(fh)
+        with open(path, "r", encoding="ascii", errors=_ERRORS, newline=None) as fh:
+            yield from iter_lines(fh, 1, LogFrame, skipped)
     else:
-        yield from iter_lines(path)
+        yield from iter_lines(path, 1, LogFrame, skipped)
 
 
-def read_rx(path: str | os.PathLike[str] | IO[str]) -> Iterator[LogFrame | RxFrame]:
+def read_rx(path: str | os.PathLike[str] | IO[str], skipped: SkippedLines | None = None) -> Iterator[LogFrame | RxFrame]:
     """As :func:`read_log` (same parsing, same errors), for hot consumers that only read the
     attributes: common standard data frames come as :class:`RxFrame`, all others as
     :class:`LogFrame`."""
     if isinstance(path, (str, os.PathLike)):
-        with open(path, "r", encoding="ascii", newline=None) as fh:
-            yield from iter_lines(fh, 1, RxFrame)
+        with open(path, "r", encoding="ascii", errors=_ERRORS, newline=None) as fh:
+            yield from iter_lines(fh, 1, RxFrame, skipped)
     else:
-        yield from iter_lines(path, 1, RxFrame)
+        yield from iter_lines(path, 1, RxFrame, skipped)
+
+
+def add_strict_option(ap) -> None:
+    """``--strict`` for every command that reads a candump log (one spelling, one help text)."""
+    ap.add_argument("--strict", action="store_true", help="refuse a log with any bad line (default: skip "
+                    "cut or garbage lines, with a count and their line numbers on stderr)")
+
+
+def log_reader_for(strict: bool) -> SkippedLines | None:
+    """``skipped`` argument for :func:`read_log` / :func:`read_rx`: None (refuse) when strict."""
+    return None if strict else SkippedLines()
 
 
 class LogWriter:

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from typing import IO, Callable, Iterable, Iterator
 
-from drivers.candump import LogFrame, read_log
+from drivers.candump import LogFrame, SkippedLines, read_log
 
 NS_PER_US = 1_000
 NS_PER_S = 1_000_000_000
@@ -50,11 +50,12 @@ class ReplaySource:
         include_errors: bool = True,
         clock: Callable[[], int] = time.monotonic_ns,
         sleep: Callable[[float], None] = time.sleep,
+        skipped: SkippedLines | None = None,
     ) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be > 0, not {speed!r}")
         if isinstance(frames, (str, os.PathLike)) or hasattr(frames, "readline"):
-            self._frames: Iterable[LogFrame] = _LogFile(frames)
+            self._frames: Iterable[LogFrame] = _LogFile(frames, skipped)
         else:
             self._frames = frames
         self.paced = paced
@@ -127,8 +128,9 @@ class ReplaySource:
 class _LogFile:
     """Re-iterable view of a log path (each iteration re-reads the file)."""
 
-    def __init__(self, source: str | os.PathLike[str] | IO[str]) -> None:
+    def __init__(self, source: str | os.PathLike[str] | IO[str], skipped: SkippedLines | None = None) -> None:
         self.source = source
+        self.skipped = skipped      # None: a bad line raises; else bad lines are counted there
 
     def __iter__(self) -> Iterator[LogFrame]:
-        return read_log(self.source)
+        return read_log(self.source, self.skipped)

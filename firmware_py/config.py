@@ -20,9 +20,47 @@ class ConfigError(ValueError):
     """A configuration value or key is wrong; the message names the key and what is expected."""
 
 
+# Plausible range of every numeric option, inclusive, in the option's own unit: a value outside is
+# a typo or a misunderstanding (aligned_hold_s = 1e9, bitrate = 12), refused by name. One table,
+# so the limits are documented and tested in one place (tests/test_config.py checks that every
+# numeric field of every section has an entry).
+RANGES: dict[tuple[str, str], tuple[float, float]] = {
+    ("bus", "bitrate"): (10_000, 1_000_000),                 # classic CAN
+    ("rates", "loop_hz"): (10.0, 1000.0),
+    ("rates", "imu_hz"): (100.0, 400.0),
+    ("rates", "master_hz"): (10.0, 100.0),
+    ("rates", "output_hz"): (1.0, 400.0),
+    ("rates", "accuracy_hz"): (0.1, 100.0),
+    ("rates", "diagnostics_hz"): (0.1, 10.0),
+    ("rates", "filter_hz"): (0.1, 100.0),
+    ("alignment", "lever_arm_sigma_m"): (0.001, 50.0),
+    ("alignment", "mounting_sigma_deg"): (0.001, 45.0),
+    ("alignment", "master_vel_sigma_mps"): (1e-4, 10.0),
+    ("alignment", "master_att_sigma_deg"): (1e-4, 5.0),
+    ("alignment", "master_heading_sigma_deg"): (1e-4, 10.0),
+    ("alignment", "delay_s"): (-0.5, 0.5),                   # the loop accepts at most 0.5 s
+    ("alignment", "delay_sigma_s"): (1e-4, 0.5),
+    ("alignment", "flexure_sigma_arcmin"): (0.01, 60.0),
+    ("alignment", "flexure_tau_s"): (0.1, 600.0),
+    ("thresholds", "aligned_roll_pitch_sigma_deg"): (0.001, 5.0),
+    ("thresholds", "aligned_heading_sigma_deg"): (0.001, 10.0),
+    ("thresholds", "aligned_hold_s"): (0.01, 600.0),
+    ("thresholds", "master_timeout_periods"): (1.0, 100.0),
+    ("thresholds", "imu_timeout_periods"): (1.0, 1000.0),
+    ("thresholds", "max_master_age_s"): (0.01, 10.0),
+    ("thresholds", "max_future_s"): (0.001, 1.0),
+    ("thresholds", "coast_max_s"): (1.0, 86_400.0),
+    ("thresholds", "max_attitude_sigma_deg"): (0.01, 90.0),
+    ("thresholds", "max_extrapolation_s"): (0.001, 1.0),
+    ("calibration", "save_interval_s"): (0.1, 86_400.0),
+}
+
+
 @dataclass
 class BusSection:
-    interface: str = "virtual"          # socketcan | virtual | udp_multicast
+    # the one default bus of run, emulate, listen and monitor: a bus other processes can join
+    # (python-can's virtual bus is in-process only)
+    interface: str = "socketcan"        # socketcan | virtual | udp_multicast
     channel: str = "vcan0"
     bitrate: int = 500000
 
@@ -146,12 +184,33 @@ class FirmwareConfig:
             section = getattr(self, f.name)
             if is_dataclass(section):
                 section.validate(f.name)
+                _check_ranges(f.name, section)
         for name, can_id in self.ids.items():
             if not isinstance(can_id, int) or isinstance(can_id, bool) or not 0 <= can_id <= 0x7FF:
                 raise ConfigError(f"ids.{name}: must be an 11-bit CAN ID 0..0x7FF (got {can_id!r})")
         if len(set(self.ids.values())) != len(self.ids):
             raise ConfigError("ids: two messages were given the same CAN ID")
         return self
+
+
+def check_ids(overrides: dict[str, int], protocol_ids: dict[str, int], source: str = "<config>") -> dict[str, int]:
+    """The effective CAN ID table (``protocol_ids``: the DBC's, which the caller reads) with the
+    ``[ids]`` overrides applied; raises ConfigError for an unknown message or two messages on one
+    ID (e.g. STERN_ATTITUDE moved onto IMU_GYRO's 0x0A0)."""
+    for name in overrides:
+        if name not in protocol_ids:
+            close = difflib.get_close_matches(name, list(protocol_ids), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"{source}: ids.{name}: no such message in the protocol{hint}")
+    table = {**protocol_ids, **overrides}
+    owner: dict[int, str] = {}
+    for name, can_id in table.items():
+        if can_id in owner:
+            first, second = (owner[can_id], name) if name in overrides else (name, owner[can_id])
+            raise ConfigError(f"{source}: ids.{second if second in overrides else first} = {can_id:#05x} "
+                              f"is also the CAN ID of {first if second in overrides else second}")
+        owner[can_id] = name
+    return table
 
 
 def parse_config(text: str, source: str = "<config>") -> FirmwareConfig:
@@ -249,6 +308,16 @@ def _coerce(path: str, value: Any, hint: Any) -> Any:
             raise ConfigError(f"{path}: expected a list, got {value!r}")
         return [_coerce(f"{path}[{i}]", v, hint.__args__[0]) for i, v in enumerate(value)]
     raise ConfigError(f"{path}: unsupported value {value!r}")
+
+
+def _check_ranges(where: str, section) -> None:
+    for f in fields(section):
+        value = getattr(section, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        lo, hi = RANGES[(where, f.name)]
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise ConfigError(f"{where}.{f.name}: {value!r} is outside the plausible range {lo:g}..{hi:g}")
 
 
 def _positive(where: str, key: str, value: float) -> None:

@@ -60,3 +60,43 @@ def test_with_overrides_validates():
     assert cfg.rates.imu_hz == 100.0
     with pytest.raises(ConfigError):
         with_overrides(default_config(), "rates", imu_hz=50.0)
+
+
+def test_every_numeric_option_has_a_plausible_range_and_the_defaults_are_inside():
+    from dataclasses import fields, is_dataclass
+
+    from firmware_py.config import RANGES
+    cfg = default_config()
+    numeric = set()
+    for f in fields(cfg):
+        section = getattr(cfg, f.name)
+        if not is_dataclass(section):
+            continue
+        for g in fields(section):
+            v = getattr(section, g.name)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                numeric.add((f.name, g.name))
+                lo, hi = RANGES[(f.name, g.name)]
+                assert lo <= v <= hi, (f.name, g.name)
+    assert numeric == set(RANGES)
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[thresholds]\naligned_hold_s = 1e9\n", "thresholds.aligned_hold_s: 1000000000.0 is outside the plausible range"),
+    ("[bus]\nbitrate = 12\n", "bus.bitrate: 12 is outside the plausible range"),
+])
+def test_implausible_values_are_refused_by_name(text, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_config(text, "x.toml")
+
+
+def test_can_ids_must_be_unique_against_the_protocol_table():
+    from firmware_py.codec import SCHEMA, load_database
+    from firmware_py.config import check_ids
+    db = load_database()
+    protocol = {n: db.get_message_by_name(n).frame_id for n in SCHEMA}
+    with pytest.raises(ConfigError, match="ids.STERN_ATTITUDE = 0x0a0 is also the CAN ID of IMU_GYRO"):
+        check_ids({"STERN_ATTITUDE": 0x0A0}, protocol, "x.toml")
+    with pytest.raises(ConfigError, match="ids.STERN_ATTITUDEX: no such message"):
+        check_ids({"STERN_ATTITUDEX": 0x123}, protocol, "x.toml")
+    assert check_ids({"STERN_ATTITUDE": 0x123}, protocol)["STERN_ATTITUDE"] == 0x123

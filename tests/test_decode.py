@@ -129,9 +129,13 @@ def test_cli(traffic, tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.log"
     bad.write_text(path.read_text().splitlines()[0] + "\n(1.0) can0 0C0#00\nrubbish\n")
-    assert decode.main([str(bad), "-o", str(tmp_path / "d2")]) == 2
+    # bad lines are skipped with a warning naming them (a log cut short is normal); --strict refuses
+    assert decode.main([str(bad), "-o", str(tmp_path / "d2")]) == 0
     err = capsys.readouterr().err
-    assert "line 3" in err and "Traceback" not in err
+    assert "skipped 1 bad line (line 3;" in err and "Traceback" not in err
+    assert decode.main([str(bad), "-o", str(tmp_path / "d3"), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "line 3" in err and "Traceback" not in err and not (tmp_path / "d3").exists()
 
 
 def test_cantools_decode_pipe_on_our_traffic(traffic, tmp_path):

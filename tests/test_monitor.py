@@ -139,7 +139,11 @@ def test_cli_errors(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.log"
     bad.write_text("(1.000000) can0 0A0#00\n(x) can0 0A0#00\n")
-    assert monitor.main(["--log", str(bad), "--once", "--speed", "0"]) == 2
+    # a bad line is skipped with a warning naming it (a log cut short is normal), --strict refuses
+    assert monitor.main(["--log", str(bad), "--once", "--speed", "0"]) == 0
+    err = capsys.readouterr().err
+    assert "skipped 1 bad line (line 2" in err and "Traceback" not in err
+    assert monitor.main(["--log", str(bad), "--once", "--speed", "0", "--strict"]) == 2
     err = capsys.readouterr().err
     assert "line 2" in err and "Traceback" not in err
     assert monitor.main(["--interface", "carrier-pigeon", "--once", "--duration", "0.1"]) == 2

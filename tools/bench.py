@@ -15,6 +15,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from tools.args import Parser
 
 
 def _importable_bench() -> None:
@@ -24,24 +25,50 @@ def _importable_bench() -> None:
         sys.path.insert(0, str(root))
 
 
+COMMITTED = "BENCHMARKS.md"
+
+
+def _output_options(ap, name: str) -> None:
+    ap.add_argument("-o", "--output", default=None, help=f"markdown file whose {name} section is rewritten; "
+                    "plots and results go next to it under bench/ (default: the committed BENCHMARKS.md, "
+                    "or with --quick a new scratch directory)")
+    ap.add_argument("--update", action="store_true", help="with --quick: rewrite the committed "
+                    "BENCHMARKS.md, bench/plots and bench/results anyway")
+    ap.add_argument("--results", default=None, help=f"JSON of every run (default bench/results/{name}.json "
+                    "next to the output)")
+
+
+def _output_path(args) -> str:
+    """A quick (smoke) run must not rewrite the committed results unless asked: a scratch dir."""
+    if args.output is not None:
+        return args.output
+    if args.quick and not args.update:
+        import tempfile
+        scratch = Path(tempfile.mkdtemp(prefix="shipatt-bench-quick-"))
+        print(f"bench: --quick writes to the scratch directory {scratch} (--update to rewrite the "
+              "committed BENCHMARKS.md)", flush=True)
+        return str(scratch / COMMITTED)
+    return COMMITTED
+
+
 def _accuracy(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt bench accuracy",
+    ap = Parser(prog="shipatt bench accuracy",
                                  description="accuracy matrix -> BENCHMARKS.md (accuracy section)")
     ap.add_argument("--quick", action="store_true",
-                    help="smoke size: 2 scenarios, 1 grade, 2 variants, 1 seed, 30 s")
+                    help="smoke size: 2 scenarios, 1 grade, 2 variants, 1 seed, 30 s; writes to a scratch "
+                    "directory")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 3)")
     ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
     ap.add_argument("--converge", type=float, default=None, help="convergence window, s (default 60)")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
-    ap.add_argument("--scenarios", default=None, help="comma-separated subset of scenarios")
-    ap.add_argument("--grades", default=None, help="comma-separated subset of IMU grades")
+    ap.add_argument("--scenarios", default=None, help="comma-separated subset of scenarios (default: all of the matrix)")
+    ap.add_argument("--grades", default=None, help="comma-separated subset of IMU grades (default: all of the matrix)")
     ap.add_argument("--variants", default=None,
-                    help="comma-separated subset of variants, e.g. robust+ext,paper")
+                    help="comma-separated subset of variants, e.g. robust+ext,paper (default: all of the matrix)")
     ap.add_argument("--plots", type=int, default=4, help="number of worst cells to plot (default 4)")
-    ap.add_argument("-o", "--output", default="BENCHMARKS.md")
-    ap.add_argument("--results", default=None, help="JSON of every run (default bench/results/accuracy.json "
-                    "next to the output)")
+    _output_options(ap, "accuracy")
     args = ap.parse_args(argv)
+    args.output = _output_path(args)
 
     from bench import accuracy as acc
     from bench.common import command_line, machine_info, machine_markdown, write_section
@@ -100,15 +127,15 @@ def _accuracy(argv: list[str]) -> int:
 
 
 def _speed(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt bench speed",
+    ap = Parser(prog="shipatt bench speed",
                                  description="replay throughput, live loop, max frame rate -> BENCHMARKS.md")
-    ap.add_argument("--quick", action="store_true", help="smoke size (seconds)")
+    ap.add_argument("--quick", action="store_true", help="smoke size (seconds); writes to a scratch directory")
     ap.add_argument("--live-seconds", type=float, default=None, help="live loop duration, s (default 60)")
     ap.add_argument("--repeats", type=int, default=None, help="replay repetitions (default 5)")
     ap.add_argument("--replay-seconds", type=float, default=None, help="ship time replayed, s (default 60)")
-    ap.add_argument("-o", "--output", default="BENCHMARKS.md")
-    ap.add_argument("--results", default=None)
+    _output_options(ap, "speed")
     args = ap.parse_args(argv)
+    args.output = _output_path(args)
 
     from bench import speed
     from bench.common import command_line, machine_info, machine_markdown, write_section

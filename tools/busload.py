@@ -12,11 +12,13 @@ Usage: ``python -m tools.busload [--dbc PATH] [--bitrate N] [--rate SET_OR_MESSA
 from __future__ import annotations
 
 import argparse
+import sys
 import math
 from dataclasses import dataclass, field
 from typing import Iterable, Iterator
 
 import cantools
+from tools.args import Parser
 
 STUFFABLE_STD = 34      # SOF 1 + id 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + CRC 15
 STUFFABLE_EXT = 54      # SOF 1 + id 11 + SRR 1 + IDE 1 + id 18 + RTR 1 + r1 1 + r0 1 + DLC 4 + CRC 15
@@ -180,11 +182,11 @@ def log_table(measured: LogLoad, names: dict[int, str] | None = None) -> str:
     return "\n".join(lines)
 
 
-def frames_from_candump(path) -> Iterator[tuple[float, int, int, bool]]:
+def frames_from_candump(path, skipped=None) -> Iterator[tuple[float, int, int, bool]]:
     """``(t_seconds, can_id, dlc, extended)`` of the data and remote frames of a candump -L log
     (error frames are the controller's reports, not traffic; a remote frame has no data field)."""
     from drivers.candump import US_PER_S, read_log
-    for f in read_log(path):
+    for f in read_log(path, skipped):
         if f.error:
             continue
         yield f.t_us / US_PER_S, f.can_id, 0 if f.remote else len(f.data), f.extended
@@ -204,16 +206,24 @@ def _parse_rate(text: str) -> tuple[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="shipatt busload", description=__doc__.split("\n")[0])
+    p = Parser(prog="shipatt busload", description=__doc__.split("\n")[0])
     p.add_argument("--dbc", nargs="?", const="", default=None, metavar="DBC",
                    help="compute the load from the DBC cycle times (default file: protocol v1)")
-    p.add_argument("--bitrate", type=int, default=500000)
+    p.add_argument("--bitrate", type=int, default=500000, help="bus bit rate, bit/s")
     p.add_argument("--rate", action="append", type=_parse_rate, default=[], metavar="NAME=HZ",
                    help="override the rate of a data set (IMU, MASTER, ...) or message; repeatable")
     p.add_argument("log_file", nargs="?", metavar="LOG", help="measure the load of this candump -L log")
-    p.add_argument("--log", help="the same as LOG")
+    p.add_argument("--log", help="the same as LOG (default: none: the load from the DBC)")
     p.add_argument("--limit", type=float, default=LOAD_LIMIT * 100, help="load limit in %% (exit 1 above)")
+    from drivers.candump import add_strict_option, log_reader_for
+    add_strict_option(p)
     args = p.parse_args(argv)
+    from firmware_py.config import RANGES
+    lo, hi = RANGES[("bus", "bitrate")]
+    if not lo <= args.bitrate <= hi:
+        p.error(f"--bitrate {args.bitrate}: outside the plausible range {lo:g}..{hi:g} bit/s")
+    if not args.limit > 0:
+        p.error(f"--limit {args.limit:g}: must be a positive percentage")
     if args.log_file is not None:
         if args.log is not None and args.log != args.log_file:
             p.error("give the log once: LOG or --log")
@@ -221,20 +231,36 @@ def main(argv: list[str] | None = None) -> int:
     if not args.dbc:            # absent, or --dbc with no file: the protocol's own DBC
         from dbc import path as dbc_path
         args.dbc = dbc_path()
-    db = cantools.database.load_file(args.dbc, strict=True)
+    try:
+        db = cantools.database.load_file(args.dbc, strict=True)
+    except Exception as exc:    # noqa: BLE001 - cantools raises many types for a bad file
+        print(f"shipatt busload: {args.dbc}: not a usable DBC file: {exc}", file=sys.stderr)
+        return 2
     if args.log:
         if args.rate:
             p.error("--rate applies to the DBC calculation, not to --log")
         from drivers.candump import CandumpFormatError
+        skipped = log_reader_for(args.strict)
         try:
-            measured = log_load(frames_from_candump(args.log), args.bitrate)
-        except (OSError, CandumpFormatError) as exc:
-            print(f"shipatt busload: {exc}")
+            measured = log_load(frames_from_candump(args.log, skipped), args.bitrate)
+        except CandumpFormatError as exc:
+            print(f"shipatt busload: {args.log}: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f"shipatt busload: {args.log}: {exc.strerror}", file=sys.stderr)
+            return 2
+        if skipped is not None and skipped.count:
+            print(f"shipatt busload: warning: {skipped.summary(args.log)}", file=sys.stderr)
+        if measured.frames == 0:
+            print(f"shipatt busload: {args.log}: no frames in the log: no load to measure", file=sys.stderr)
             return 2
         print(log_table(measured, {m.frame_id: m.name for m in db.messages}))
         load = measured.load
     else:
-        report = dbc_load(db, args.bitrate, dict(args.rate))
+        try:
+            report = dbc_load(db, args.bitrate, dict(args.rate))
+        except ValueError as exc:
+            p.error(f"--rate: {exc}")
         print(report.table())
         load = report.load
     ok = load <= args.limit / 100

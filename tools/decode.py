@@ -24,6 +24,7 @@ from typing import IO, Callable, Iterable
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Reject
 from firmware_py.inbound import ReplayGuard
+from tools.args import Parser
 
 TIME_COLUMN = "log_time_s"
 REJECTED_FILE = "rejected.csv"
@@ -143,7 +144,7 @@ class _MessageWriter:
 
 def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
                progress: Callable[[int], None] | None = None, progress_every: int = 20000,
-               inputs: Iterable[str | Path] = ()) -> DecodeStats:
+               inputs: Iterable[str | Path] = (), require_frames: bool = False) -> DecodeStats:
     """Decode candump frames (``drivers.candump.LogFrame`` iterable) into ``outdir``.
 
     Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; no
@@ -151,7 +152,14 @@ def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
     one of ``inputs``)."""
     from drivers.outputs import Outputs
     with Outputs(inputs=inputs) as outs:
-        return _decode_log(frames, Path(outdir), codec or Codec.from_file(), progress, progress_every, outs)
+        stats = _decode_log(frames, Path(outdir), codec or Codec.from_file(), progress, progress_every, outs)
+        if stats.lines == 0 and require_frames:
+            raise EmptyLogError("no frames in the log; nothing written")
+    return stats
+
+
+class EmptyLogError(ValueError):
+    """A log without a single frame: decoding it would only write empty CSVs."""
 
 
 def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_every: int, outs) -> DecodeStats:
@@ -237,16 +245,17 @@ def count_lines(path: str | Path) -> int:
 
 
 def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt decode", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt decode", description=__doc__)
     ap.add_argument("log", help="candump -L log (inbound, outbound or both)")
     ap.add_argument("-o", "--output", required=True, help="directory for the CSV files")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
-    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar (default: only on a terminal)")
+    from drivers.candump import add_strict_option
+    add_strict_option(ap)
     args = ap.parse_args(argv)
     stdout = stdout or sys.stdout
 
-    from drivers.candump import CandumpFormatError, read_log
+    from drivers.candump import CandumpFormatError, log_reader_for, read_log
     from drivers.outputs import OutputError
     from tools.replay import Progress
 
@@ -260,17 +269,25 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         return 2
     bar = Progress(count_lines(args.log), "decode", args.progress)
     try:
-        stats = decode_log(read_log(args.log), args.output, codec, progress=bar, inputs=[args.log, args.dbc])
+        skipped = log_reader_for(args.strict)
+        stats = decode_log(read_log(args.log, skipped), args.output, codec, progress=bar, inputs=[args.log, args.dbc],
+                           require_frames=True)
     except CandumpFormatError as exc:
         print(f"shipatt decode: {args.log}: {exc}", file=sys.stderr)
         return 2
     except OutputError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
+    except EmptyLogError as exc:
+        extra = f" ({skipped.count} bad lines skipped)" if skipped is not None and skipped.count else ""
+        print(f"shipatt decode: {args.log}: {exc}{extra}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     bar.done(stats.lines)
+    if skipped is not None and skipped.count:
+        print(f"shipatt decode: warning: {skipped.summary(args.log)}", file=sys.stderr)
     print(stats.table(), file=stdout)
     print(f"CSV files in {args.output}", file=stdout)
     return 0

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tools.args import Parser
 
 DEFAULT_SCENARIO = "ship-ss5"
 DEFAULT_DURATION_S = 180.0
@@ -191,8 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     from tools.sim.scenarios import SCENARIOS
     from tools.sim.sensors import IMU_GRADES
     default_grade = AlignmentSection().imu_grade      # the firmware's default: one place
-    ap = argparse.ArgumentParser(prog="shipatt demo", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt demo", description=__doc__)
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",
                     help=f"named scenario: {', '.join(SCENARIOS)} (default: %(default)s)")
     ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, help="ship time, s (default: %(default)s)")

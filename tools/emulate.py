@@ -12,6 +12,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from tools.args import Parser, bus_options, warn_if_alone_on_virtual
 
 
 def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> tuple[int, int]:
@@ -35,14 +36,9 @@ def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> tup
 
 
 def main(argv: list[str] | None = None) -> int:
-    from firmware_py.config import default_config
-    bus = default_config().bus
-    ap = argparse.ArgumentParser(prog="shipatt emulate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt emulate", description=__doc__)
     ap.add_argument("scenario", help="named scenario or scenario TOML file")
-    ap.add_argument("--interface", default=bus.interface,
-                    help="socketcan | virtual | udp_multicast (default: %(default)s)")
-    ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0 (default: %(default)s)")
+    bus_options(ap)
     ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 1)")
     ap.add_argument("--duration", type=float, default=None, help="override the scenario duration, s "
                     "(default: the scenario's)")
@@ -93,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
                 run.scenario.to_toml(f"emulated scenario, seed {seed}") + f"\n[run]\nseed = {seed}\n")
         stop = StopFlag()
         codec = Codec.from_file()
-        print(f"shipatt emulate: {scenario.name}, {scenario.duration_s:.0f} s, seed {seed} on "
-              f"{args.interface}:{args.channel}", file=sys.stderr, flush=True)
+        warn_if_alone_on_virtual("shipatt emulate", config.interface)
         with CanPort(config, receive_ids=[]) as port:
+            print(f"shipatt emulate: {scenario.name}, {scenario.duration_s:.0f} s, seed {seed} on "
+                  f"{args.interface}:{args.channel}", file=sys.stderr, flush=True)
             # the epoch (ship time of the run's t = 0) is taken now that the port is open and the
             # truth written, on the clock the send schedule uses: frames leave at TOV + latency
             clock = ShipClock()

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Diagnostics, SternAccuracy, SternOutput
+from tools.args import Parser, bus_options, warn_if_alone_on_virtual
 
 DEG = 180.0 / math.pi
 
@@ -64,12 +65,8 @@ def status_names(status) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from firmware_py.config import default_config
-    bus = default_config().bus
-    ap = argparse.ArgumentParser(prog="shipatt listen", description=__doc__)
-    ap.add_argument("--interface", default=bus.interface,
-                    help="socketcan | virtual | udp_multicast (default: %(default)s)")
-    ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0 (default: %(default)s)")
+    ap = Parser(prog="shipatt listen", description=__doc__)
+    bus_options(ap)
     ap.add_argument("--count", type=int, default=0,
                     help="stop after this many attitude outputs, 0: forever (default: %(default)s)")
     ap.add_argument("--every", type=int, default=10, help="print every Nth attitude output (default: %(default)s)")
@@ -114,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _listen(args, codec, rx, stop, clock, tap) -> int:
     from drivers.bus import BusConfig, CanPort
+    warn_if_alone_on_virtual("shipatt listen", args.interface)
     n = 0
     with CanPort(BusConfig(interface=args.interface, channel=args.channel), receive_ids=codec.outbound_ids(),
                  tap=tap, tap_tx=False) as port:

@@ -24,6 +24,7 @@ from typing import IO
 from firmware_py.codec import SETS, Codec, Rejection
 from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy,
                                 SternOutput, SternStatus)
+from tools.args import Parser, bus_options, warn_if_alone_on_virtual
 
 DEG = 180.0 / math.pi
 US = 1_000_000
@@ -224,11 +225,11 @@ class Screen:
 
 
 def run_log(path: str, state: MonitorState, screen: Screen | None, speed: float, refresh_hz: float,
-            duration_s: float = 0.0) -> MonitorState:
+            duration_s: float = 0.0, skipped=None) -> MonitorState:
     """Feed a candump log. ``speed`` > 0 paces it (1 = real time) and redraws every 1/refresh_hz s of
     wall time; 0 feeds it at once. Stops after ``duration_s`` of log time if > 0."""
     from drivers.replay import ReplaySource
-    src = ReplaySource(path, paced=speed > 0, speed=speed if speed > 0 else 1.0)
+    src = ReplaySource(path, paced=speed > 0, speed=speed if speed > 0 else 1.0, skipped=skipped)
     period = 1.0 / refresh_hz
     next_draw = time.monotonic() + period
     t_end = None
@@ -266,17 +267,21 @@ def run_live(port, state: MonitorState, screen: Screen | None, refresh_hz: float
 
 
 def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt monitor", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--interface", default="socketcan", help="socketcan | virtual | udp_multicast (live)")
-    ap.add_argument("--channel", default="can0")
-    ap.add_argument("--log", help="monitor a candump -L log instead of a live bus")
+    ap = Parser(prog="shipatt monitor", description=__doc__)
+    ap.add_argument("log", nargs="?", metavar="LOG", help="monitor this candump -L log instead of the live bus")
+    ap.add_argument("--log", dest="log_option", help=argparse.SUPPRESS)    # old spelling, kept for scripts
+    bus_options(ap)
     ap.add_argument("--speed", type=float, default=1.0, help="log replay speed (1 = real time, 0 = at once)")
-    ap.add_argument("--refresh", type=float, default=4.0, help="redraws per second (default 4)")
+    ap.add_argument("--refresh", type=float, default=4.0, help="redraws per second")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never / end of log)")
     ap.add_argument("--once", action="store_true", help="no live view: print one snapshot at the end")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
+    from drivers.candump import add_strict_option, log_reader_for
+    add_strict_option(ap)
     args = ap.parse_args(argv)
+    if args.log and args.log_option:
+        ap.error("give the log once (LOG or --log)")
+    args.log = args.log or args.log_option
     stdout = stdout or sys.stdout
     if not args.refresh > 0:
         ap.error("--refresh must be > 0")
@@ -296,26 +301,30 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
             print(f"shipatt monitor: {args.log}: no such file", file=sys.stderr)
             return 2
         state = MonitorState(codec, source=f"log {args.log}")
+        skipped = log_reader_for(args.strict)
         try:
-            run_log(args.log, state, screen, args.speed, args.refresh, args.duration)
+            run_log(args.log, state, screen, args.speed, args.refresh, args.duration, skipped)
         except CandumpFormatError as exc:
             print(f"shipatt monitor: {args.log}: {exc}", file=sys.stderr)
             return 2
         except KeyboardInterrupt:
             pass
+        if skipped is not None and skipped.count:
+            print(f"shipatt monitor: warning: {skipped.summary(args.log)}", file=sys.stderr)
+        if state.frames == 0:
+            print(f"shipatt monitor: {args.log}: no frames in the log", file=sys.stderr)
+            return 2
         (screen.show if screen else stdout.write)(render(state))
         return 0
 
-    from drivers.bus import BusConfig, BusConfigError, CanPort, MulticastOutsideNetnsError
+    from drivers.bus import BusConfig, BusConfigError, BusOpenError, CanPort
     from drivers.firmware_host import ShipClock, StopFlag
     state = MonitorState(codec, source=f"{args.interface} {args.channel}")
+    warn_if_alone_on_virtual("shipatt monitor", args.interface)
     try:
         port = CanPort(BusConfig(interface=args.interface, channel=args.channel))
-    except (BusConfigError, MulticastOutsideNetnsError, OSError) as exc:
+    except (BusConfigError, BusOpenError) as exc:
         print(f"shipatt monitor: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:    # python-can raises its own types for a missing interface
-        print(f"shipatt monitor: cannot open {args.interface} {args.channel}: {exc}", file=sys.stderr)
         return 2
     clock = ShipClock()
     with port:

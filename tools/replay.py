@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from tools.args import Parser
 
 
 class Progress:
@@ -35,12 +37,38 @@ class Progress:
             sys.stderr.write("\n")
 
 
-def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) -> dict:
+class ReplayInputError(ValueError):
+    """The input log cannot give an output (empty, or no inbound traffic): nothing is written."""
+
+
+@dataclass
+class LogCheck:
+    """What a replay saw of its input log, for the warnings a user needs."""
+    frames: int = 0
+    backwards: int = 0                  # frames stamped earlier than the one before
+    first_backwards: int | None = None  # its frame number (1-based)
+
+    def counted(self, frames):
+        prev = -1
+        n = 0
+        for f in frames:
+            n += 1
+            if f.t_us < prev:
+                self.backwards += 1
+                if self.first_backwards is None:
+                    self.first_backwards = n
+            prev = f.t_us
+            yield f
+        self.frames = n
+
+
+def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, strict: bool = True) -> dict:
     import cantools
 
     import dbc
-    from drivers.candump import LogWriter, read_rx
+    from drivers.candump import LogWriter, log_reader_for, read_rx
     from drivers.firmware_host import replay
+    from drivers.outputs import Outputs
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
 
@@ -53,23 +81,34 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None) 
     t0 = time.perf_counter()
     c0 = time.process_time()    # CPU time too: on a shared machine it varies less than wall time
     channel = "can0"
-    from drivers.outputs import Outputs
+    skipped = log_reader_for(strict)
+    check = LogCheck()
+    frames = check.counted(read_rx(in_path, skipped))
     with Outputs(inputs=[in_path]) as outs, \
             LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
-        n = replay(fw, read_rx(in_path), period_us, out.write, progress=bar)
+        n = replay(fw, frames, period_us, out.write, progress=bar)
+        if check.frames == 0:
+            raise ReplayInputError(f"{in_path}: no frames in the log" + (
+                f" ({skipped.count} bad lines skipped)" if skipped is not None and skipped.count else "")
+                + "; nothing written")
+        if fw.stats.imu_samples == 0 and fw.stats.master_sets == 0:
+            raise ReplayInputError(f"{in_path}: {check.frames} frames but no usable inbound traffic (not one "
+                                   "IMU sample or master set): an output log? nothing written")
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     bar.done(n)
-    return {"frames_in": n, "frames_out": fw.stats.outputs, "wall_s": wall, "cpu_s": cpu, "firmware": fw}
+    return {"frames_in": n, "frames_out": fw.stats.outputs, "wall_s": wall, "cpu_s": cpu, "firmware": fw,
+            "skipped": skipped, "check": check}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt replay", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt replay", description=__doc__)
     ap.add_argument("input", help="inbound candump -L log")
     ap.add_argument("-o", "--output", required=True, help="candump -L log of every frame the firmware sent")
-    ap.add_argument("--config", help="firmware TOML configuration")
-    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    ap.add_argument("--config", help="firmware TOML configuration (default: the built-in one, see shipatt config)")
+    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar (default: only on a terminal)")
+    from drivers.candump import add_strict_option
+    add_strict_option(ap)
     args = ap.parse_args(argv)
 
     from drivers.candump import CandumpFormatError
@@ -87,13 +126,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         refuse_inputs([args.output], [args.input, args.config])
-        r = replay_file(args.input, args.output, cfg, args.progress)
-    except OutputError as exc:
+        r = replay_file(args.input, args.output, cfg, args.progress, strict=args.strict)
+    except (OutputError, ReplayInputError) as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
     except CandumpFormatError as exc:
         print(f"shipatt replay: {args.input}: {exc}", file=sys.stderr)
         return 2
+    skipped, check = r["skipped"], r["check"]
+    if skipped is not None and skipped.count:
+        print(f"shipatt replay: warning: {skipped.summary(args.input)}", file=sys.stderr)
+    if check.backwards:
+        print(f"shipatt replay: warning: {args.input}: {check.backwards} frames stamped earlier than the "
+              f"frame before them (first: frame {check.first_backwards}); a log must be in time order "
+              "(candump -L writes it so): the firmware saw time go backwards", file=sys.stderr)
     fw = r["firmware"]
     errors = {k.name: v for k, v in fw.stats.frame_errors.items() if v}
     print(f"replayed {r['frames_in']} frames in {r['wall_s']:.2f} s; {fw.stats.imu_samples} IMU samples, "

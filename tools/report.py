@@ -27,6 +27,7 @@ from firmware_py.codec import SETS, Codec, Rejection
 from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject,
                                 SternAccuracy, SternOutput, SternStatus)
 from tools import evaluate
+from tools.args import Parser
 
 # wire widths of the unit's cumulative counters (the DBC's), for unwrapping
 REJECTED_BITS = 12
@@ -147,17 +148,20 @@ def scan_log(frames: Iterable, codec: Codec, progress: Callable[[int], None] | N
     return scan
 
 
-def read_scan(path: str, progress: bool | None = None, dbc: str | None = None) -> LogScan:
-    from drivers.candump import read_log
+def read_scan(path: str, progress: bool | None = None, dbc: str | None = None, strict: bool = True) -> LogScan:
+    """Scan a log; with ``strict`` false, bad lines are skipped (a warning on stderr names them)."""
+    from drivers.candump import CandumpFormatError, log_reader_for, read_log
     from tools.decode import count_lines
     from tools.replay import Progress
-    from drivers.candump import CandumpFormatError
     bar = Progress(count_lines(path), f"read {Path(path).name}", progress)
+    skipped = log_reader_for(strict)
     try:
-        scan = scan_log(read_log(path), Codec.from_file(dbc), progress=bar, path=str(path))
+        scan = scan_log(read_log(path, skipped), Codec.from_file(dbc), progress=bar, path=str(path))
     except CandumpFormatError as exc:
         raise ValueError(f"{path}: {exc}") from None
     bar.done(scan.frames)
+    if skipped is not None and skipped.count:
+        print(f"shipatt report: warning: {skipped.summary(path)}", file=sys.stderr)
     return scan
 
 
@@ -264,11 +268,13 @@ def load_truth(path: str) -> TruthData:
     p = Path(path)
     if p.suffix.lower() == ".csv":
         return _load_truth_csv(p)
+    not_truth = f"{path}: not a shipatt truth file (give the truth.npz or truth.csv that shipatt sim wrote)"
+    if p.suffix.lower() != ".npz":
+        raise ValueError(not_truth)
     try:
         z = np.load(p, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise ValueError(f"{path}: not a shipatt truth file (truth.npz or truth.csv of shipatt sim): "
-                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+    except (ValueError, OSError, EOFError):
+        raise ValueError(not_truth) from None
     if not hasattr(z, "files"):
         raise ValueError(f"{path}: not a shipatt truth file (a single array, not truth.npz)")
     with z:
@@ -603,7 +609,7 @@ def summary_markdown(s: dict) -> str:
 
 def make_report(out_log: str, outdir: str, truth: str | None = None, inbound: str | None = None,
                 converge_s: float = 60.0, progress: bool | None = None, dbc: str | None = None,
-                make_plots: bool = True) -> dict:
+                make_plots: bool = True, strict: bool = True) -> dict:
     """Read the logs, write plots (unless ``make_plots`` is false) and summaries into ``outdir``;
     returns the summary dict."""
     if make_plots:
@@ -613,12 +619,12 @@ def make_report(out_log: str, outdir: str, truth: str | None = None, inbound: st
             raise ValueError(f"plots need matplotlib ({exc}): pip install 'shipatt[plots]'") from None
     outdir_p = Path(outdir)
     tr = load_truth(truth) if truth else None      # fail before the (long) log reading
-    outbound = read_scan(out_log, progress, dbc)
+    outbound = read_scan(out_log, progress, dbc, strict)
     out = output_data(outbound)
     if len(out.tov_us) == 0:
         raise ValueError(f"{out_log}: no attitude outputs (STERN_OUTPUT sets) in the log")
     same = inbound is not None and Path(inbound).resolve() == Path(out_log).resolve()
-    inbound_scan = None if (inbound is None or same) else read_scan(inbound, progress, dbc)
+    inbound_scan = None if (inbound is None or same) else read_scan(inbound, progress, dbc, strict)
     # a log of all traffic holds the master sets too: use them without --inbound
     source = inbound_scan if inbound_scan is not None else outbound
     master = master_data(source) if source.master else None
@@ -643,16 +649,17 @@ def _json_default(o):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt report", description=__doc__)
     ap.add_argument("output_log", help="the unit's output log (candump -L), e.g. from shipatt replay")
-    ap.add_argument("--truth", help="truth.npz or truth.csv of shipatt sim (enables errors against truth)")
+    ap.add_argument("--truth", help="truth.npz or truth.csv of shipatt sim (enables errors against truth; default: none)")
     ap.add_argument("--inbound", help="inbound log (IMU and master traffic) for the master's attitude and frame "
                     "statistics; not needed when OUTPUT_LOG holds all traffic")
     ap.add_argument("-o", "--output", required=True, help="directory for plots, summary.json, summary.md")
     ap.add_argument("--converge", type=float, default=60.0, help="seconds excluded from the statistics (default 60)")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
-    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bars")
+    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bars (default: only on a terminal)")
+    from drivers.candump import add_strict_option
+    add_strict_option(ap)
     args = ap.parse_args(argv)
 
     for label, p in (("output log", args.output_log), ("inbound log", args.inbound), ("truth", args.truth)):
@@ -660,7 +667,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"shipatt report: {label} {p}: no such file", file=sys.stderr)
             return 2
     try:
-        s = make_report(args.output_log, args.output, args.truth, args.inbound, args.converge, args.progress, args.dbc)
+        s = make_report(args.output_log, args.output, args.truth, args.inbound, args.converge, args.progress, args.dbc,
+                        strict=args.strict)
     except (ValueError, OSError) as exc:
         print(f"shipatt report: {exc}", file=sys.stderr)
         return 2

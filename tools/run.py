@@ -4,14 +4,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from tools.args import Parser, bus_options, warn_if_alone_on_virtual
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt run", description=__doc__)
-    ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast (default: config)")
-    ap.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: config)")
-    ap.add_argument("--config", help="firmware TOML configuration")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
+    ap = Parser(prog="shipatt run", description=__doc__)
+    bus_options(ap, default_from_config=True)
+    ap.add_argument("--config", help="firmware TOML configuration (default: the built-in one, see shipatt config)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until Ctrl-C or SIGTERM)")
     ap.add_argument("--quiet", action="store_true", help="no status line every 10 s")
     args = ap.parse_args(argv)
 
@@ -56,9 +56,10 @@ def main(argv: list[str] | None = None) -> int:
         for t_us, text in events:
             print(f"{time.strftime('%H:%M:%S')} t={t_us / 1e6:.3f} {text}", file=sys.stderr, flush=True)
 
-    print(f"shipatt run: {bus.interface}:{bus.channel}, loop {cfg.rates.loop_hz:.0f} Hz, "
-          f"filter {cfg.alignment.filter}; Ctrl-C to stop", file=sys.stderr, flush=True)
+    warn_if_alone_on_virtual("shipatt run", bus.interface)
     with CanPort(bus, receive_ids=codec.inbound_ids()) as port:
+        print(f"shipatt run: {bus.interface}:{bus.channel}, loop {cfg.rates.loop_hz:.0f} Hz, "
+              f"filter {cfg.alignment.filter}; Ctrl-C to stop", file=sys.stderr, flush=True)
         stats = run_live(fw, port, period_us, stop, duration_s=args.duration, on_events=log_events,
                          save_calibration=saver, save_interval_s=cfg.calibration.save_interval_s)
     log_events(fw.drain_events())

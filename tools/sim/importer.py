@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from tools.args import Parser
 
 DEG = math.pi / 180.0
 # wire ranges of protocol v1 (docs/protocol-design.md): beyond them the value is clipped and the
@@ -269,8 +270,7 @@ MS_STEP_S = 0.5
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt import", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt import", description=__doc__)
     ap.add_argument("imu_csv", help="IMU.csv (see above)")
     ap.add_argument("master_csv", help="MASTER.csv (see above)")
     ap.add_argument("-o", "--output", required=True, help="candump -L log to write (directories created)")

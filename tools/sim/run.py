@@ -24,6 +24,7 @@ from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.sim.sensors import (MasterErrors, TriadErrors, corrupt_triad, get_imu_grade,
                                master_errors)
 from tools.sim.truth import TwoBodyModel, build_model, imu_increments
+from tools.args import Parser
 
 DEG = math.pi / 180.0
 
@@ -444,14 +445,14 @@ def _make_codec():
 
 
 def main_sim(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt sim", description="Simulate a scenario: bus log, "
+    ap = Parser(prog="shipatt sim", description="Simulate a scenario: bus log, "
                                  "truth and scenario file (see docs/simulator.md).")
     ap.add_argument("scenario", help=f"named scenario ({', '.join(SCENARIOS)}) or a scenario .toml")
     ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 0)")
     ap.add_argument("-o", "--output", help="output directory (created if missing; required)")
     ap.add_argument("--outdir", dest="output", help=argparse.SUPPRESS)   # old spelling, kept for scripts
-    ap.add_argument("--duration", type=float, default=None, help="override duration_s")
-    ap.add_argument("--imu-grade", default=None, help="override the stern IMU grade")
+    ap.add_argument("--duration", type=float, default=None, help="override duration_s, s (default: the scenario's)")
+    ap.add_argument("--imu-grade", default=None, help="override the stern IMU grade (default: the scenario's)")
     ap.add_argument("--no-csv", action="store_true", help="write truth.npz only")
     args = ap.parse_args(argv)
     if args.output is None:

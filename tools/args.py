@@ -1,0 +1,57 @@
+"""One argument parser for every ``shipatt`` command: errors in one line, defaults in the help.
+
+``Parser`` is ``argparse.ArgumentParser`` with
+- ``error()`` printing ONE line (``shipatt X: error: ... (shipatt X --help for the options)``)
+  and exiting 2, instead of the usage block plus the message;
+- a help formatter that keeps the description's line breaks and shows every option's default.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Description as written; ``(default: X)`` after every option's help unless it says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help_text = action.help or ""
+        if not action.option_strings or "default" in help_text or action.default is False:
+            return help_text      # positional, says it in words, or a flag that is off
+        if action.required:
+            return help_text if "required" in help_text else f"{help_text} (required)"
+        if action.default is None:
+            return f"{help_text} (default: none)"
+        return super()._get_help_string(action)
+
+
+class Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kw) -> None:
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kw)
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help for the options)\n")
+
+
+def bus_options(ap: argparse.ArgumentParser, default_from_config: bool = False) -> None:
+    """--interface/--channel with the one default bus of every command (the configuration's, so
+    run, emulate, listen and monitor meet on it without flags)."""
+    from firmware_py.config import default_config
+    bus = default_config().bus
+    if default_from_config:
+        ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast "
+                        f"(default: the configuration's, built in {bus.interface})")
+        ap.add_argument("--channel", default=None, help="e.g. can0, vcan0; udp_multicast: a group "
+                        f"address (default: the configuration's, built in {bus.channel})")
+    else:
+        ap.add_argument("--interface", default=bus.interface, help="socketcan | virtual | udp_multicast")
+        ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0; udp_multicast: a group address")
+
+
+def warn_if_alone_on_virtual(prog: str, interface: str) -> None:
+    """python-can's virtual bus exists only inside this process: nobody else can be on it."""
+    if interface == "virtual":
+        print(f"{prog}: warning: the virtual bus is in-process only: no other program (emulate, "
+              "listen, monitor, candump) can reach it; use --interface socketcan --channel vcan0",
+              file=sys.stderr, flush=True)
