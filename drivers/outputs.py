@@ -57,6 +57,7 @@ class Outputs:
     def __init__(self, inputs: Iterable[str | os.PathLike | None] = ()) -> None:
         self.inputs = [i for i in inputs if i is not None]
         self._files: dict[Path, Path] = {}        # final -> temporary
+        self._made: list[Path] = []                # directories this created (removed again on abort if empty)
 
     def path(self, final: str | os.PathLike) -> Path:
         """The temporary path to write instead of ``final`` (same directory, same suffix, so
@@ -66,7 +67,9 @@ class Outputs:
         if final_p.is_dir():
             raise OutputError(f"{final_p}: is a directory, not a file")
         try:
+            missing = [d for d in (final_p.parent, *final_p.parent.parents) if not d.exists()]
             final_p.parent.mkdir(parents=True, exist_ok=True)
+            self._made += missing
         except OSError as exc:
             raise OutputError(f"{final_p.parent}: cannot create the output directory: {exc.strerror}") from None
         if final_p in self._files:
@@ -98,6 +101,12 @@ class Outputs:
                 if interrupted:
                     INTERRUPTED.append((final, None, 0))
         self._files.clear()
+        for d in self._made:        # deepest first
+            try:
+                d.rmdir()
+            except OSError:
+                pass                # not empty (a .partial kept, or other files): leave it
+        self._made.clear()
 
     def __enter__(self) -> "Outputs":
         return self
