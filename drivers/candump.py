@@ -79,6 +79,12 @@ class SkippedLines:
         if len(self.first) < _FIRST_SHOWN:
             self.first.append(exc)
 
+    def why_empty(self) -> str:
+        """For a log with no good frame: what its lines were."""
+        if not self.count:
+            return ""
+        return f" (all {self.count} lines are bad; first: line {self.first[0].lineno}: {self.first[0].reason})"
+
     def summary(self, path: str | os.PathLike) -> str:
         """One line for stderr, naming the file and the first bad lines."""
         lines = ", ".join(str(e.lineno) for e in self.first) + (", ..." if self.count > len(self.first) else "")
@@ -148,8 +154,8 @@ def parse_line(line: str, lineno: int = 0) -> LogFrame:
     if m is not None:
         sec, us, channel, ident, payload = m.groups()
         return LogFrame(int(sec) * US_PER_S + int(us), channel, int(ident, 16), bytes.fromhex(payload))
-    if not line.isascii():
-        raise CandumpFormatError(lineno, line, "not ASCII text (a binary file?)")
+    if not line.isascii() or not line.rstrip("\r\n").isprintable():
+        raise CandumpFormatError(lineno, line, "not text (a binary file?)")
     toks = line.split()
     if len(toks) == 4 and toks[3] in _DIRECTION_MARKERS:
         toks = toks[:3]

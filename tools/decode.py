@@ -279,8 +279,7 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     except EmptyLogError as exc:
-        extra = f" ({skipped.count} bad lines skipped)" if skipped is not None and skipped.count else ""
-        print(f"shipatt decode: {args.log}: {exc}{extra}", file=sys.stderr)
+        print(f"shipatt decode: {args.log}: {exc}{skipped.why_empty() if skipped else ''}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)

@@ -88,9 +88,8 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, 
             LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
         n = replay(fw, frames, period_us, out.write, progress=bar)
         if check.frames == 0:
-            raise ReplayInputError(f"{in_path}: no frames in the log" + (
-                f" ({skipped.count} bad lines skipped)" if skipped is not None and skipped.count else "")
-                + "; nothing written")
+            raise ReplayInputError(f"{in_path}: no frames in the log{skipped.why_empty() if skipped else ''}; "
+                                   "nothing written")
         if fw.stats.imu_samples == 0 and fw.stats.master_sets == 0:
             raise ReplayInputError(f"{in_path}: {check.frames} frames but no usable inbound traffic (not one "
                                    "IMU sample or master set): an output log? nothing written")
