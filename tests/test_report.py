@@ -26,7 +26,8 @@ def trial(tmp_path_factory):
     from tools.sim.scenarios import get_scenario
 
     d = tmp_path_factory.mktemp("trial")
-    run = simulate(get_scenario("ship-ss5").with_overrides(duration_s=DURATION_S), seed=3)
+    # adis16465: the grade this 40-s trial reaches ALIGNED with (the report needs every mode)
+    run = simulate(get_scenario("ship-ss5").with_overrides(duration_s=DURATION_S, imu_grade="adis16465"), seed=3)
     write_outputs(run, d, Codec.from_file(), csv=False)
     replay_file(str(d / "bus.log"), str(d / "out.log"), load(None), progress=False)
     s = report.make_report(str(d / "out.log"), str(d / "rep"), truth=str(d / "truth.npz"),

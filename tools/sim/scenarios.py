@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_py.config import AlignmentSection
 from tools.sim import tomlio
 from tools.sim.motion import Pulse, ShipMotion, Sinusoid, VehicleMotion
 from tools.sim.sensors import Dropout, MasterParams, TransportParams, get_imu_grade
@@ -146,7 +147,8 @@ class Scenario:
     flexure: FlexureParams = field(default_factory=lambda: FlexureParams(
         static_rad=(2.0 * ARCMIN, 0.5 * ARCMIN, 1.0 * ARCMIN),
         sigma_rad=(1.0 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN), tau_s=(8.0, 8.0, 12.0)))
-    imu_grade: str = "adis16465"
+    # the firmware's default grade (one place: firmware_py.config), so sim, demo and the unit agree
+    imu_grade: str = field(default_factory=lambda: AlignmentSection().imu_grade)
     imu_temp_c: float = 25.0
     ship: ShipParams = field(default_factory=ShipParams)
     vehicle: VehicleMotion = field(default_factory=VehicleMotion)
