@@ -1,6 +1,6 @@
 """Attitude mathematics: quaternions, direction cosine matrices, Euler angles, rotation vectors.
 
-Conventions (see DEVELOPERS.md):
+Conventions (docs/conventions.md):
 - navigation frame n = ENU (x east, y north, z up); body frame b = RFU (x right, y forward, z up);
 - ``C_nb`` is the direction cosine matrix that maps body vectors to navigation vectors:
   ``v_n = C_nb @ v_b``; ``q_nb`` is the same rotation as a unit quaternion, scalar first

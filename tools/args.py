@@ -55,3 +55,9 @@ def warn_if_alone_on_virtual(prog: str, interface: str) -> None:
         print(f"{prog}: warning: the virtual bus is in-process only: no other program (emulate, "
               "listen, monitor, candump) can reach it; use --interface socketcan --channel vcan0",
               file=sys.stderr, flush=True)
+
+
+def warn_skipped(prog: str, skipped, path) -> None:
+    """The one stderr line about bad lines a lenient log reader skipped (drivers.candump.SkippedLines)."""
+    if skipped is not None and skipped.count:
+        print(f"{prog}: warning: {skipped.summary(path)}", file=sys.stderr)

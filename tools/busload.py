@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Iterator
 
 import cantools
-from tools.args import Parser
+from tools.args import Parser, warn_skipped
 
 STUFFABLE_STD = 34      # SOF 1 + id 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + CRC 15
 STUFFABLE_EXT = 54      # SOF 1 + id 11 + SRR 1 + IDE 1 + id 18 + RTR 1 + r1 1 + r0 1 + DLC 4 + CRC 15
@@ -249,8 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             print(f"shipatt busload: {args.log}: {exc.strerror}", file=sys.stderr)
             return 2
-        if skipped is not None and skipped.count:
-            print(f"shipatt busload: warning: {skipped.summary(args.log)}", file=sys.stderr)
+        warn_skipped("shipatt busload", skipped, args.log)
         if measured.frames == 0:
             print(f"shipatt busload: {args.log}: no frames in the log: no load to measure", file=sys.stderr)
             return 2

@@ -24,7 +24,7 @@ from typing import IO, Callable, Iterable
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Reject
 from firmware_py.inbound import ReplayGuard
-from tools.args import Parser
+from tools.args import Parser, warn_skipped
 
 TIME_COLUMN = "log_time_s"
 REJECTED_FILE = "rejected.csv"
@@ -285,8 +285,7 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     bar.done(stats.lines)
-    if skipped is not None and skipped.count:
-        print(f"shipatt decode: warning: {skipped.summary(args.log)}", file=sys.stderr)
+    warn_skipped("shipatt decode", skipped, args.log)
     print(stats.table(), file=stdout)
     print(f"CSV files in {args.output}", file=stdout)
     return 0

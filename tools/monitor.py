@@ -24,7 +24,7 @@ from typing import IO
 from firmware_py.codec import SETS, Codec, Rejection
 from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy,
                                 SternOutput, SternStatus)
-from tools.args import Parser, bus_options, warn_if_alone_on_virtual
+from tools.args import Parser, warn_skipped, bus_options, warn_if_alone_on_virtual
 
 DEG = 180.0 / math.pi
 US = 1_000_000
@@ -309,8 +309,7 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
             return 2
         except KeyboardInterrupt:
             pass
-        if skipped is not None and skipped.count:
-            print(f"shipatt monitor: warning: {skipped.summary(args.log)}", file=sys.stderr)
+        warn_skipped("shipatt monitor", skipped, args.log)
         if state.frames == 0:
             print(f"shipatt monitor: {args.log}: no frames in the log", file=sys.stderr)
             return 2

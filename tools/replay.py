@@ -10,7 +10,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from tools.args import Parser
+from tools.args import Parser, warn_skipped
 
 
 class Progress:
@@ -133,8 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shipatt replay: {args.input}: {exc}", file=sys.stderr)
         return 2
     skipped, check = r["skipped"], r["check"]
-    if skipped is not None and skipped.count:
-        print(f"shipatt replay: warning: {skipped.summary(args.input)}", file=sys.stderr)
+    warn_skipped("shipatt replay", skipped, args.input)
     if check.backwards:
         print(f"shipatt replay: warning: {args.input}: {check.backwards} frames stamped earlier than the "
               f"frame before them (first: frame {check.first_backwards}); a log must be in time order "

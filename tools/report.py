@@ -27,7 +27,7 @@ from firmware_py.codec import SETS, Codec, Rejection
 from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject,
                                 SternAccuracy, SternOutput, SternStatus)
 from tools import evaluate
-from tools.args import Parser
+from tools.args import Parser, warn_skipped
 
 # wire widths of the unit's cumulative counters (the DBC's), for unwrapping
 REJECTED_BITS = 12
@@ -160,8 +160,7 @@ def read_scan(path: str, progress: bool | None = None, dbc: str | None = None, s
     except CandumpFormatError as exc:
         raise ValueError(f"{path}: {exc}") from None
     bar.done(scan.frames)
-    if skipped is not None and skipped.count:
-        print(f"shipatt report: warning: {skipped.summary(path)}", file=sys.stderr)
+    warn_skipped("shipatt report", skipped, path)
     return scan
 
 
