@@ -49,7 +49,7 @@ def user_error(exc: BaseException) -> str | None:
     net under them, so that no bad input ever ends in a traceback."""
     from drivers.bus import BusConfigError, BusOpenError
     from drivers.candump import CandumpFormatError
-    from drivers.outputs import OutputError
+    from drivers.outfiles import OutputError
     from firmware_py.config import ConfigError
     if isinstance(exc, (OutputError, ConfigError, BusOpenError, CandumpFormatError)):
         return str(exc)
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rc = getattr(importlib.import_module(module), func)(rest)
     except KeyboardInterrupt:
-        from drivers.outputs import interrupted_report
+        from drivers.outfiles import interrupted_report
         for line in interrupted_report() or ["interrupted"]:
             print(f"shipatt {name}: {line}", file=sys.stderr)
         return 130

@@ -150,8 +150,8 @@ def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
     Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; no
     file is written then (every file goes under its final name only at the end, and none may be
     one of ``inputs``)."""
-    from drivers.outputs import Outputs
-    with Outputs(inputs=inputs) as outs:
+    from drivers.outfiles import OutputFiles
+    with OutputFiles(inputs=inputs) as outs:
         stats = _decode_log(frames, Path(outdir), codec or Codec.from_file(), progress, progress_every, outs)
         if stats.lines == 0 and require_frames:
             raise EmptyLogError("no frames in the log; nothing written")
@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
     stdout = stdout or sys.stdout
 
     from drivers.candump import CandumpFormatError, log_reader_for, read_log
-    from drivers.outputs import OutputError
+    from drivers.outfiles import OutputError
     from tools.replay import Progress
 
     if not Path(args.log).is_file():

@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--duration {args.duration:g} s is not longer than --converge {args.converge:g} s: "
                  "no output would be left to judge")
 
-    from drivers.outputs import OutputError, Outputs
+    from drivers.outfiles import OutputError, OutputFiles
     from firmware_py.config import ConfigError, default_config, with_overrides
     from tools.configtool import load
     from tools.evaluate import format_summary
@@ -232,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             # scenario's), the IMU grade from its datasheet; mounting unknown (zero)
             cfg = with_overrides(default_config(), "alignment", lever_arm_m=list(scenario.lever_arm_m),
                                  imu_grade=scenario.imu_grade)
-        outs = Outputs(inputs=[args.config])
+        outs = OutputFiles(inputs=[args.config])
         png_path = outs.path(Path(args.output) / "demo_attitude_error.png")
         summary_path = outs.path(Path(args.output) / "summary.json")
     except (ConfigError, OutputError) as exc:

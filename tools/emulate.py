@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from drivers.bus import BusConfig, BusConfigError, BusOpenError, CanPort
     from drivers.firmware_host import ShipClock, StopFlag
-    from drivers.outputs import OutputError, Outputs
+    from drivers.outfiles import OutputError, OutputFiles
     from firmware_py.codec import Codec
     from tools.sim.run import inbound_frames, load_scenario, simulate, write_truth
 
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 1)
     run = simulate(scenario, seed)
     inputs = [args.scenario] if Path(args.scenario).suffix == ".toml" else []
-    outs = Outputs(inputs=inputs)
+    outs = OutputFiles(inputs=inputs)
     try:
         if args.output:
             out = Path(args.output)

@@ -91,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     clock = ShipClock()
     from drivers.candump import LogWriter
-    from drivers.outputs import Outputs
-    outs = Outputs()
+    from drivers.outfiles import OutputFiles
+    outs = OutputFiles()
     # the log appears under its name when listen stops (Ctrl-C and SIGTERM stop it cleanly)
     log = LogWriter(outs.path(args.log), channel=args.channel) if args.log else None
     tap = log.write_frame if log else None

@@ -488,7 +488,7 @@ def plot_health(a: "Analysis", path: Path) -> Path:
 
 def all_plots(a: "Analysis", outbound: "LogScan", inbound: "LogScan | None", outdir: Path,
               progress: bool | None = None, place=None) -> list[Path]:
-    """Every plot into ``outdir``; ``place(final) -> path to write`` (e.g. ``Outputs.path``, for
+    """Every plot into ``outdir``; ``place(final) -> path to write`` (e.g. ``OutputFiles.path``, for
     a temporary name renamed at the end). Returns the final paths."""
     import sys
     jobs = [("attitude.png", lambda p: plot_attitude(a, p)),

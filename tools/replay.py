@@ -68,7 +68,7 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, 
     import dbc
     from drivers.candump import LogWriter, log_reader_for, read_rx
     from drivers.firmware_host import replay
-    from drivers.outputs import Outputs
+    from drivers.outfiles import OutputFiles
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
 
@@ -84,7 +84,7 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, 
     skipped = log_reader_for(strict)
     check = LogCheck()
     frames = check.counted(read_rx(in_path, skipped))
-    with Outputs(inputs=[in_path]) as outs, \
+    with OutputFiles(inputs=[in_path]) as outs, \
             LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
         n = replay(fw, frames, period_us, out.write, progress=bar)
         if check.frames == 0:
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
-    from drivers.outputs import OutputError, refuse_inputs
+    from drivers.outfiles import OutputError, refuse_inputs
     if not Path(args.input).is_file():
         print(f"shipatt replay: {args.input}: no such file", file=sys.stderr)
         return 2

@@ -627,9 +627,9 @@ def make_report(out_log: str, outdir: str, truth: str | None = None, inbound: st
     # a log of all traffic holds the master sets too: use them without --inbound
     source = inbound_scan if inbound_scan is not None else outbound
     master = master_data(source) if source.master else None
-    from drivers.outputs import Outputs
+    from drivers.outfiles import OutputFiles
     a = analyse(out, master, tr, converge_s)
-    with Outputs(inputs=[out_log, truth, inbound, dbc]) as outs:
+    with OutputFiles(inputs=[out_log, truth, inbound, dbc]) as outs:
         written = (plots.all_plots(a, outbound, inbound_scan, outdir_p, progress=progress, place=outs.path)
                    if make_plots else [])
         names = [p.name for p in written]

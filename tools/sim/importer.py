@@ -282,7 +282,7 @@ def main(argv=None) -> int:
                     help="position sets per s, 0: none (default: %(default)s)")
     ap.add_argument("--channel", default="can0", help="channel name written in the log (default: %(default)s)")
     args = ap.parse_args(argv)
-    from drivers.outputs import OutputError, Outputs, refuse_inputs
+    from drivers.outfiles import OutputError, OutputFiles, refuse_inputs
     for name in ("imu_latency_us", "master_latency_us"):
         if getattr(args, name) < 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0")
@@ -300,7 +300,7 @@ def main(argv=None) -> int:
     from drivers.candump import LogWriter
     from tools.sim.run import _make_codec
     n = 0
-    with Outputs(inputs=[args.imu_csv, args.master_csv]) as outs, \
+    with OutputFiles(inputs=[args.imu_csv, args.master_csv]) as outs, \
             LogWriter(outs.path(args.output), args.channel, flush_every=0) as w:
         for t, cid, data in imported_frames(imu, master, _make_codec(), args.imu_latency_us,
                                             args.master_latency_us, args.position_rate):

@@ -403,13 +403,13 @@ def write_outputs(run: SimRun, outdir, codec, csv: bool = True, inputs=()) -> di
     missing); every file appears under its final name only once all are written, and none may be
     one of ``inputs`` (e.g. the scenario TOML the run came from)."""
     from drivers.candump import LogWriter
-    from drivers.outputs import Outputs
+    from drivers.outfiles import OutputFiles
     outdir = Path(outdir)
     paths = {"bus_log": outdir / "bus.log", "truth_npz": outdir / "truth.npz",
              "scenario": outdir / "scenario.toml"}
     if csv:
         paths["truth_csv"] = outdir / "truth.csv"
-    with Outputs(inputs=inputs) as outs:
+    with OutputFiles(inputs=inputs) as outs:
         tmp = {k: outs.path(p) for k, p in paths.items()}
         with LogWriter(str(tmp["bus_log"]), flush_every=0) as writer:
             for t_us, can_id, data in inbound_frames(run, codec, run.seed):
@@ -470,7 +470,7 @@ def main_sim(argv=None) -> int:
         print(f"shipatt sim: {e}", file=sys.stderr)
         return 2
     seed = args.seed if args.seed is not None else (file_seed if file_seed is not None else 0)
-    from drivers.outputs import OutputError, refuse_inputs
+    from drivers.outfiles import OutputError, refuse_inputs
     scenario_file = args.scenario if args.scenario not in SCENARIOS else None
     out = Path(args.output)
     try:

@@ -1,12 +1,12 @@
 """Files a command writes: never over an input, never half-written under the final name.
 
-Every writing command goes through :class:`Outputs`:
+Every writing command goes through :class:`OutputFiles`:
 
 - each final path is checked against the command's inputs (same path or same inode, through
   hard links and symlinks) before anything is opened: ``shipatt replay X -o X`` must not truncate
   the sea-trial log X;
 - each file is written to a temporary name in the final directory (created if missing) and
-  renamed over the final name by :meth:`Outputs.commit` (``os.replace``: atomic on POSIX), so a
+  renamed over the final name by :meth:`OutputFiles.commit` (``os.replace``: atomic on POSIX), so a
   crash or Ctrl-C never leaves a half file that looks complete;
 - on Ctrl-C (``KeyboardInterrupt``) what was written so far is kept as ``NAME.partial`` and
   recorded in :data:`INTERRUPTED`, which the ``shipatt`` entry point prints on stderr; on any
@@ -47,10 +47,10 @@ def refuse_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | o
                 raise OutputError(f"{out}: is the input {i}; refusing to overwrite it (choose another -o)")
 
 
-class Outputs:
+class OutputFiles:
     """A command's output files, committed together at the end (a context manager).
 
-    ``with Outputs(inputs=[log]) as outs: p = outs.path("dir/out.log"); write to p`` writes to a
+    ``with OutputFiles(inputs=[log]) as outs: p = outs.path("dir/out.log"); write to p`` writes to a
     temporary ``p`` and renames it to ``dir/out.log`` when the block ends without an exception.
     """
 
@@ -108,7 +108,7 @@ class Outputs:
                 pass                # not empty (a .partial kept, or other files): leave it
         self._made.clear()
 
-    def __enter__(self) -> "Outputs":
+    def __enter__(self) -> "OutputFiles":
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
