@@ -114,10 +114,12 @@ def test_ctrl_c_leaves_no_half_file_under_the_final_name_and_says_what_was_writt
 
 # --------------------------------------------------------------------------- tracebacks -> one line
 
-@pytest.mark.parametrize("command", [["run", "--duration", "1"], ["listen"], ["emulate", "ship-ss3", "--duration", "1"],
-                                     ["monitor", "--once", "--duration", "0.1"]])
-def test_a_missing_can_interface_is_one_line(command):
-    one_line_error(shipatt(*command, "--interface", "socketcan", "--channel", "nosuchcan7"), "nosuchcan7")
+@pytest.mark.parametrize("command,rc", [(["run", "--duration", "1"], 3), (["listen"], 2),
+                                        (["emulate", "ship-ss3", "--duration", "1"], 2),
+                                        (["monitor", "--once", "--duration", "0.1"], 2)])
+def test_a_missing_can_interface_is_one_line(command, rc):
+    # run: exit 3, its documented code for a bus that cannot be opened (tools/exitcodes.py)
+    one_line_error(shipatt(*command, "--interface", "socketcan", "--channel", "nosuchcan7"), "nosuchcan7", rc=rc)
 
 
 def test_udp_multicast_without_a_group_address_is_one_line():
@@ -263,8 +265,8 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
     def capture(self, args=None, namespace=None):
         got[self.prog] = self
         raise Got
-    orig = tools.args.Parser.parse_args
-    tools.args.Parser.parse_args = capture
+    orig = argparse.ArgumentParser.parse_args
+    argparse.ArgumentParser.parse_args = capture    # every parser, whatever class a command uses
     try:
         for name, (target, _) in COMMANDS.items():
             mod, fn = target.split(":")
@@ -274,13 +276,14 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
                 except Got:
                     pass
     finally:
-        tools.args.Parser.parse_args = orig
+        argparse.ArgumentParser.parse_args = orig
     return got
 
 
 def test_every_option_has_a_help_line_with_its_default():
     parsers = _parsers()
-    assert len(parsers) == 14
+    from tools.cli import COMMANDS
+    assert len(parsers) == len(COMMANDS) + 1      # bench has two
     missing = []
     for prog, p in parsers.items():
         fmt = p._get_formatter()

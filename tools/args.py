@@ -49,12 +49,19 @@ def bus_options(ap: argparse.ArgumentParser, default_from_config: bool = False) 
         ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0; udp_multicast: a group address")
 
 
-def warn_if_alone_on_virtual(prog: str, interface: str) -> None:
-    """python-can's virtual bus exists only inside this process: nobody else can be on it."""
-    if interface == "virtual":
-        print(f"{prog}: warning: the virtual bus is in-process only: no other program (emulate, "
-              "listen, monitor, candump) can reach it; use --interface socketcan --channel vcan0",
-              file=sys.stderr, flush=True)
+VIRTUAL_ALONE = ("the virtual bus is in-process only: no other program (emulate, listen, monitor, "
+                 "candump) can reach it; use --interface socketcan --channel vcan0")
+
+
+def warn_if_alone_on_virtual(prog: str, interface: str, emit=None) -> None:
+    """python-can's virtual bus exists only inside this process: nobody else can be on it.
+    ``emit(text)``: e.g. a logger's warning (default: a line on stderr)."""
+    if interface != "virtual":
+        return
+    if emit is not None:
+        emit(VIRTUAL_ALONE)
+    else:
+        print(f"{prog}: warning: {VIRTUAL_ALONE}", file=sys.stderr, flush=True)
 
 
 def warn_skipped(prog: str, skipped, path) -> None:

@@ -16,9 +16,11 @@ from tools.args import Parser, warn_skipped
 class Progress:
     """A one-line progress bar on stderr (only when stderr is a terminal, or when forced)."""
 
-    def __init__(self, total: int, label: str, enabled: bool | None = None):
+    def __init__(self, total: int, label: str, enabled: bool | None = None, unit: str | None = None):
+        """``unit``: show "n/total unit" (e.g. "logs") instead of a frame rate."""
         self.total = max(total, 1)
         self.label = label
+        self.unit = unit
         self.enabled = sys.stderr.isatty() if enabled is None else enabled
         self.t0 = time.perf_counter()
 
@@ -27,8 +29,12 @@ class Progress:
             return
         frac = min(n / self.total, 1.0)
         bar = "#" * int(30 * frac)
-        rate = n / max(time.perf_counter() - self.t0, 1e-9)
-        sys.stderr.write(f"\r{self.label} [{bar:<30s}] {100 * frac:5.1f} % {rate:8.0f} frames/s")
+        if self.unit is None:
+            rate = n / max(time.perf_counter() - self.t0, 1e-9)
+            tail = f"{rate:8.0f} frames/s"
+        else:
+            tail = f"{n}/{self.total} {self.unit}"
+        sys.stderr.write(f"\r{self.label} [{bar:<30s}] {100 * frac:5.1f} % {tail}")
         sys.stderr.flush()
 
     def done(self, n: int) -> None:
@@ -62,7 +68,8 @@ class LogCheck:
         self.frames = n
 
 
-def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, strict: bool = True) -> dict:
+def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
+                nmea_targets: list[str] = (), n2k_log: str | None = None, strict: bool = True) -> dict:
     import cantools
 
     import dbc
@@ -74,8 +81,11 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, 
 
     with open(in_path, "rb") as fh:
         total = sum(1 for _ in fh)
-    codec = Codec(cantools.database.load_file(dbc.path()), cfg.ids or None)
+    db = cantools.database.load_file(dbc.path())
+    codec = Codec(db, cfg.ids or None)
     fw = Firmware(cfg, codec)
+    from drivers import outputs as outputs_mod
+    outputs = outputs_mod.build(cfg, lambda: Codec(db, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
     bar = Progress(total, "replay", progress)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
@@ -84,20 +94,23 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None, 
     skipped = log_reader_for(strict)
     check = LogCheck()
     frames = check.counted(read_rx(in_path, skipped))
-    with OutputFiles(inputs=[in_path]) as outs, \
-            LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
-        n = replay(fw, frames, period_us, out.write, progress=bar)
-        if check.frames == 0:
-            raise ReplayInputError(f"{in_path}: no frames in the log{skipped.why_empty() if skipped else ''}; "
-                                   "nothing written")
-        if fw.stats.imu_samples == 0 and fw.stats.master_sets == 0:
-            raise ReplayInputError(f"{in_path}: {check.frames} frames but no usable inbound traffic (not one "
-                                   "IMU sample or master set): an output log? nothing written")
+    try:
+        with OutputFiles(inputs=[in_path]) as outs, \
+                LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
+            n = replay(fw, frames, period_us, out.write, progress=bar, outputs=outputs or None)
+            if check.frames == 0:
+                raise ReplayInputError(f"{in_path}: no frames in the log{skipped.why_empty() if skipped else ''}; "
+                                       "nothing written")
+            if fw.stats.imu_samples == 0 and fw.stats.master_sets == 0:
+                raise ReplayInputError(f"{in_path}: {check.frames} frames but no usable inbound traffic (not one "
+                                       "IMU sample or master set): an output log? nothing written")
+    finally:
+        outputs.close()
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     bar.done(n)
     return {"frames_in": n, "frames_out": fw.stats.outputs, "wall_s": wall, "cpu_s": cpu, "firmware": fw,
-            "skipped": skipped, "check": check}
+            "skipped": skipped, "check": check, "outputs": outputs}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar (default: only on a terminal)")
     from drivers.candump import add_strict_option
     add_strict_option(ap)
+    ap.add_argument("--nmea0183", action="append", default=[], metavar="TARGET",
+                    help="NMEA 0183 output, repeatable, e.g. file:OUT.nmea (TAG blocks with ship time; default: none)")
+    ap.add_argument("--n2k-log", default=None, metavar="OUT_N2K.log",
+                    help="the NMEA 2000 node's traffic as a candump -L log with ship time")
     args = ap.parse_args(argv)
 
     from drivers.candump import CandumpFormatError
@@ -123,14 +140,21 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.input).is_file():
         print(f"shipatt replay: {args.input}: no such file", file=sys.stderr)
         return 2
+    clash = _output_clash(args)
+    if clash:
+        print(f"shipatt replay: {clash}", file=sys.stderr)
+        return 2
     try:
         refuse_inputs([args.output], [args.input, args.config])
-        r = replay_file(args.input, args.output, cfg, args.progress, strict=args.strict)
+        r = replay_file(args.input, args.output, cfg, args.progress, args.nmea0183, args.n2k_log, strict=args.strict)
     except (OutputError, ReplayInputError) as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
     except CandumpFormatError as exc:
         print(f"shipatt replay: {args.input}: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:   # a bad --nmea0183 target, an output that cannot be opened
+        print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
     skipped, check = r["skipped"], r["check"]
     warn_skipped("shipatt replay", skipped, args.input)
@@ -143,6 +167,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"replayed {r['frames_in']} frames in {r['wall_s']:.2f} s; {fw.stats.imu_samples} IMU samples, "
           f"{fw.stats.master_sets} master sets, {fw.stats.updates} filter updates; final mode {fw.mode.name}; "
           f"frame errors {errors or 'none'}; output: {args.output}")
+    if r["outputs"]:
+        print(r["outputs"].summary())
     for t_us, text in fw.drain_events()[:50]:
         print(f"  event t={t_us / 1e6:.3f} s  {text}")
     return 0
+
+
+def _output_clash(args) -> str | None:
+    """Two outputs on one path, or an output on the input: refused (the input is never overwritten)."""
+    paths = [("-o", args.output)] + [("--nmea0183", t[5:]) for t in args.nmea0183 if t.startswith("file:")]
+    if args.n2k_log:
+        paths.append(("--n2k-log", args.n2k_log))
+    seen = {Path(args.input).resolve(): "the input"}
+    for opt, p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            return f"{opt} {p}: same file as {seen[key]}"
+        seen[key] = f"{opt} {p}"
+    return None
