@@ -297,8 +297,9 @@ def overwritten_input(logs: list[str], outdir: str, names: list[str]) -> str | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt batch", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    from tools.args import Parser
+
+    ap = Parser(prog="shipatt batch", description=__doc__)
     ap.add_argument("logs", nargs="+", metavar="LOG", help="inbound candump -L logs")
     ap.add_argument("-o", "--output", required=True, metavar="DIR", help="directory for the table and per-log outputs")
     ap.add_argument("--config", help="firmware TOML configuration (every log)")

@@ -160,9 +160,11 @@ def run_selftest(port, cfg, duration_s: float = DEFAULT_DURATION_S) -> list[Chec
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt selftest", description=__doc__)
-    ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast (default: config)")
-    ap.add_argument("--channel", default=None, help="e.g. can0 (default: config)")
+    from tools.args import Parser
+
+    ap = Parser(prog="shipatt selftest", description=__doc__)
+    from tools.args import bus_options
+    bus_options(ap, default_from_config=True)
     ap.add_argument("--config", help="firmware TOML configuration (default: built-in defaults)")
     ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
                     help=f"listen this many seconds (default {DEFAULT_DURATION_S:g})")
