@@ -10,7 +10,7 @@ import pytest
 
 from firmware_py.codec import Codec
 from firmware_py.frames import Mode
-from tools import evaluate, report
+from tools import evaluate, logdata, report
 
 DURATION_S = 40.0
 CONVERGE_S = 20.0
@@ -36,8 +36,8 @@ def trial(tmp_path_factory):
 
 
 def _outputs(path):
-    scan = report.read_scan(str(path), progress=False)
-    return report.output_data(scan)
+    scan = logdata.read_scan(str(path), progress=False)
+    return logdata.output_data(scan)
 
 
 def test_accuracy_matches_an_independent_evaluation_with_the_exact_truth(trial):
@@ -141,10 +141,10 @@ def test_corrupted_frames_are_counted_per_reason(trial, tmp_path):
 
 def test_unwrap_counter_and_mode_durations():
     wire = np.array([4090, 4094, 3, 3, 10]) % 4096
-    assert list(report.unwrap_counter(wire, 12)) == [4090, 4094, 4099, 4099, 4106]
+    assert list(logdata.unwrap_counter(wire, 12)) == [4090, 4094, 4099, 4099, 4106]
     tov = np.arange(0, 100_000, 10_000)
     mode = np.array([0, 1, 2, 2, 2, 3, 3, 3, 3, 3])
-    d = report.mode_durations(tov, mode)
+    d = logdata.mode_durations(tov, mode)
     assert d["WAITING"] == pytest.approx(0.01) and d["FINE"] == pytest.approx(0.03)
     assert d["ALIGNED"] == pytest.approx(0.05) and d["FAULT"] == 0.0
 
@@ -152,7 +152,7 @@ def test_unwrap_counter_and_mode_durations():
 def test_interp_attitude_heading_across_north():
     t = np.array([0, 10])
     att = np.array([[0.0, 0.0, math.radians(359.0)], [0.0, 0.0, math.radians(1.0)]])
-    mid = report.interp_attitude(np.array([5]), t, att)
+    mid = logdata.interp_attitude(np.array([5]), t, att)
     assert math.degrees(mid[0, 2]) == pytest.approx(0.0, abs=1e-9) or \
         math.degrees(mid[0, 2]) == pytest.approx(360.0, abs=1e-9)
 

@@ -1,6 +1,6 @@
 """Report figures for ``shipatt report`` (matplotlib, headless Agg backend).
 
-Every figure takes the report's :class:`tools.report.Analysis` and log scans, writes one PNG and
+Every figure takes the :class:`tools.logdata.Analysis` and log scans, writes one PNG and
 returns its path. Times on the x axes are seconds since the first attitude output (ship time, from
 the outputs' time of validity) unless labelled as log time.
 """
@@ -23,7 +23,7 @@ from firmware_py.codec import SETS  # noqa: E402
 from firmware_py.frames import Mode, Reject, SternStatus  # noqa: E402
 
 if TYPE_CHECKING:
-    from tools.report import Analysis, LogScan
+    from tools.logdata import Analysis, LogScan
 
 DEG = 180.0 / math.pi
 AXES = ("roll", "pitch", "heading")
