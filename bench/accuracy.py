@@ -172,7 +172,8 @@ def run_job(args: tuple) -> list[RunResult]:
     scenario_name, grade, seed, duration_s, converge_s, variants = args
     from firmware_py.codec import Codec
     from tools.evaluate import settle_time
-    from tools.sim.run import inbound_frames, simulate
+    from tools.sim.simulation import simulate
+    from tools.sim.transport import inbound_frames
     from tools.sim.scenarios import get_scenario
 
     scn = get_scenario(scenario_name).with_overrides(duration_s=duration_s, imu_grade=grade)

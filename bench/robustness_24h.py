@@ -34,7 +34,8 @@ from firmware_py.loop import Firmware  # noqa: E402
 from fw_helpers import Frame  # noqa: E402
 from tools.evaluate import attitude_errors  # noqa: E402
 from tools.listen import Receiver  # noqa: E402
-from tools.sim.run import inbound_frames, simulate  # noqa: E402
+from tools.sim.simulation import simulate  # noqa: E402
+from tools.sim.transport import inbound_frames  # noqa: E402
 from tools.sim.scenarios import get_scenario  # noqa: E402
 
 PERIOD_S = 630.0

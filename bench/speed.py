@@ -71,7 +71,7 @@ def _config(filt: str, ext: bool, lever):
 
 
 def sim_run(duration_s: float, seed: int = 1):
-    from tools.sim.run import simulate
+    from tools.sim.simulation import simulate
     from tools.sim.scenarios import get_scenario
     scn = get_scenario(SCENARIO).with_overrides(duration_s=duration_s, imu_grade=GRADE)
     return scn, simulate(scn, seed)
@@ -79,7 +79,7 @@ def sim_run(duration_s: float, seed: int = 1):
 
 def sim_frames(duration_s: float, seed: int = 1):
     from firmware_py.codec import Codec
-    from tools.sim.run import inbound_frames
+    from tools.sim.transport import inbound_frames
     scn, run = sim_run(duration_s, seed)
     return scn, run, [Frame(t, c, d) for t, c, d in inbound_frames(run, Codec.from_file(), seed)]
 
@@ -248,7 +248,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     tx = can.Bus(interface="virtual", channel=channel)
     rx = can.Bus(interface="virtual", channel=channel,
                  can_filters=[{"can_id": att_id, "can_mask": 0x7FF, "extended": False}]) if receiver else None
-    from tools.sim.run import inbound_frames
+    from tools.sim.transport import inbound_frames
     # ship time of the run's t = 0 on the firmware's clock, ``lead_s`` of wall time from now, as
     # ``shipatt emulate`` does; frames encoded up front so the emulator only paces and sends
     clock = ScaledClock(scale)
@@ -406,7 +406,7 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
     scn, run = sim_run(longest, seed=3)
     cfg = _config("robust", True, scn.lever_arm_m)
     from firmware_py.codec import Codec
-    from tools.sim.run import inbound_frames
+    from tools.sim.transport import inbound_frames
     base_fps = sum(1 for _ in inbound_frames(run, Codec.from_file(), 3)) / run.scenario.duration_s
     compressed = []
     for k in spec.scales:

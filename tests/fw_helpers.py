@@ -19,7 +19,8 @@ from firmware_py.frames import Reject
 from firmware_py.loop import Firmware
 from tools.evaluate import attitude_errors
 from tools.listen import Receiver
-from tools.sim.run import inbound_frames, simulate
+from tools.sim.simulation import simulate
+from tools.sim.transport import inbound_frames
 from tools.sim.scenarios import get_scenario
 
 DEG = math.pi / 180

@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("firmware_py", "drivers", "tools")
 # cycles in tools/ that issue 12's tools part removes (simulator split);
 # listed so that a new cycle anywhere fails, and a removed one must be taken off this list
-KNOWN_TOOLS_CYCLES = {frozenset({"tools.sim.importer", "tools.sim.run"})}
+KNOWN_TOOLS_CYCLES: set = set()
 
 
 def _module_name(path: Path) -> str:

@@ -19,7 +19,8 @@ CONVERGE_S = 10.0
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     """Two short simulated logs of different seeds (same file name, different folders) and a bad one."""
-    from tools.sim.run import simulate, write_outputs
+    from tools.sim.simulation import simulate
+    from tools.sim.writers import write_outputs
     from tools.sim.scenarios import get_scenario
 
     root = tmp_path_factory.mktemp("fleet")

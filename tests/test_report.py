@@ -22,7 +22,8 @@ def trial(tmp_path_factory):
     """A 40-s sea-state-5 simulation replayed through the firmware: (dir, SimRun, report summary)."""
     from tools.configtool import load
     from tools.replay import replay_file
-    from tools.sim.run import simulate, write_outputs
+    from tools.sim.simulation import simulate
+    from tools.sim.writers import write_outputs
     from tools.sim.scenarios import get_scenario
 
     d = tmp_path_factory.mktemp("trial")

@@ -30,7 +30,7 @@ class Devices:
     """The bow master and stern IMU: the simulated inbound traffic, shifted to now and paced."""
 
     def __init__(self, sim, channel, *, master=True, clock_error_s=0.0, corrupt_every=0):
-        from tools.sim.run import inbound_frames
+        from tools.sim.transport import inbound_frames
         codec = Codec.from_file()
         self.epoch_us = time.time_ns() // 1000 + 100_000
         master_ids = {codec.ids[n] for n in codec.ids if n.startswith("MASTER")}

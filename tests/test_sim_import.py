@@ -8,7 +8,7 @@ from drivers.candump import read_log
 from firmware_py.codec import Codec
 from firmware_py.frames import ImuSample, MasterNav, MasterPosition
 from tools.sim.importer import ImportFormatError, main, read_imu_csv, read_master_csv
-from tools.sim.run import simulate
+from tools.sim.simulation import simulate
 from tools.sim.scenarios import get_scenario
 
 DEG = math.pi / 180.0

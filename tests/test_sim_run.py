@@ -7,7 +7,10 @@ import pytest
 from drivers.candump import read_log
 from firmware_py.codec import Codec
 from firmware_py.frames import ImuSample, MasterNav, MasterPosition
-from tools.sim.run import (TRUTH_COLUMNS, inbound_frames, main_sim, simulate, write_outputs)
+from tools.sim.run import main_sim
+from tools.sim.simulation import simulate
+from tools.sim.transport import inbound_frames
+from tools.sim.writers import TRUTH_COLUMNS, write_outputs
 from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 
 DEG = math.pi / 180.0

@@ -8,7 +8,7 @@ from firmware_py import attitude as att
 from firmware_py import earth
 from firmware_py.strapdown import Strapdown
 from tools.sim.motion import Pulse, ShipMotion, Sinusoid, VehicleMotion, pulse_sum
-from tools.sim.run import simulate
+from tools.sim.simulation import simulate
 from tools.sim.scenarios import get_scenario
 from tools.sim.truth import (FlexureParams, build_model, dcm_to_quat_vec, euler_rates_to_body_rate,
                              markov2_discrete, simulate_markov2)

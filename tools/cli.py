@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.replay:main", "the firmware over a recorded inbound candump log, in log time"),
     "listen": ("tools.listen:main", "receiver-side consumer printing decoded corrected attitude and status"),
     "sim": ("tools.sim.run:main_sim", "simulate a named scenario: candump log, truth, scenario TOML"),
-    "import": ("tools.sim.importer:main_import", "turn recorded IMU.csv and MASTER.csv into bus traffic"),
+    "import": ("tools.sim.importer:main", "turn recorded IMU.csv and MASTER.csv into bus traffic"),
     "busload": ("tools.busload:main", "bus load from the DBC cycle times or measured from a candump log"),
     "decode": ("tools.decode:main", "every DBC message of a candump log into its own CSV, with E2E/decoding failure counts"),
     "report": ("tools.report:main", "plots and summary (json, md) of a firmware output log, against truth if given"),

@@ -50,7 +50,8 @@ def cosimulate(scenario, seed: int, cfg=None, realtime: bool = False, progress=N
     from firmware_py.config import default_config
     from firmware_py.loop import Firmware
     from tools.listen import Receiver
-    from tools.sim.run import inbound_frames, simulate
+    from tools.sim.simulation import simulate
+    from tools.sim.transport import inbound_frames
 
     cfg = cfg or default_config()
     db = load_database()      # strict, as Codec.from_file

@@ -56,7 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     from drivers.firmware_host import ShipClock, StopFlag
     from drivers.outfiles import OutputError, OutputFiles
     from firmware_py.codec import Codec
-    from tools.sim.run import inbound_frames, load_scenario, simulate, write_truth
+    from tools.sim.run import load_scenario
+    from tools.sim.simulation import simulate
+    from tools.sim.transport import inbound_frames
+    from tools.sim.writers import write_truth
 
     if not args.speed > 0:
         ap.error(f"--speed {args.speed}: must be positive")

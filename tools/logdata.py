@@ -361,7 +361,7 @@ def load_truth(path: str) -> TruthData:
 
 
 def _load_truth_csv(path: Path) -> TruthData:
-    from tools.sim.run import TRUTH_COLUMNS
+    from tools.sim.writers import TRUTH_COLUMNS
     names = [c for c, _ in TRUTH_COLUMNS]
     try:
         with open(path, encoding="ascii") as fh:

@@ -298,11 +298,11 @@ def main(argv=None) -> int:
     for w in clock_warnings(imu, master):
         print(f"shipatt import: warning: {w}", file=sys.stderr)
     from drivers.candump import LogWriter
-    from tools.sim.run import _make_codec
+    from firmware_py.codec import Codec
     n = 0
     with OutputFiles(inputs=[args.imu_csv, args.master_csv]) as outs, \
             LogWriter(outs.path(args.output), args.channel, flush_every=0) as w:
-        for t, cid, data in imported_frames(imu, master, _make_codec(), args.imu_latency_us,
+        for t, cid, data in imported_frames(imu, master, Codec.from_file(), args.imu_latency_us,
                                             args.master_latency_us, args.position_rate):
             w.write(t, cid, data)
             n += 1
@@ -310,5 +310,3 @@ def main(argv=None) -> int:
           f"{n} frames in {args.output}")
     return 0
 
-
-main_import = main
