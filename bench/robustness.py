@@ -15,14 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from firmware_py.codec import Codec  # noqa: E402
-from firmware_py.config import default_config  # noqa: E402
-from firmware_py.loop import Firmware  # noqa: E402
-from fw_helpers import (CheckingFirmware, checked_frames, convergence_time, dropout_metrics,  # noqa: E402
-                        errors_deg, frames_of, hostile_mix, master_ids, outputs, rms_after,
-                        run_firmware, simulate_run, time_to)
+from firmware_py.codec import Codec
+from firmware_py.config import default_config
+from firmware_py.loop import Firmware
+from tools.sim.harness import (CheckingFirmware, checked_frames, convergence_time, dropout_metrics,
+                               errors_deg, frames_of, hostile_mix, master_ids, outputs, rms_after,
+                               run_firmware, simulate_run, time_to)
 
 GRADES = ("adis16465", "adis16470", "consumer")
 GAPS = (1.0, 10.0, 60.0, 300.0)

@@ -25,18 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from drivers.firmware_host import replay  # noqa: E402
-from firmware_py.codec import Codec  # noqa: E402
-from firmware_py.config import default_config, with_overrides  # noqa: E402
-from firmware_py.loop import Firmware  # noqa: E402
-from fw_helpers import Frame  # noqa: E402
-from tools.evaluate import attitude_errors  # noqa: E402
-from tools.listen import Receiver  # noqa: E402
-from tools.sim.simulation import simulate  # noqa: E402
-from tools.sim.transport import inbound_frames  # noqa: E402
-from tools.sim.scenarios import get_scenario  # noqa: E402
+from drivers.firmware_host import replay
+from firmware_py.codec import Codec
+from firmware_py.config import default_config, with_overrides
+from firmware_py.loop import Firmware
+from tools.evaluate import attitude_errors
+from tools.listen import Receiver
+from tools.sim.harness import Frame
+from tools.sim.simulation import simulate
+from tools.sim.transport import inbound_frames
+from tools.sim.scenarios import get_scenario
 
 PERIOD_S = 630.0
 SEG_S = 35 * PERIOD_S

@@ -134,7 +134,7 @@ def test_warm_start_converges_faster_than_cold():
     """Learn on one run (120 s), then start runs with other noise/turn-on biases warm and cold."""
     import numpy as np
 
-    from fw_helpers import convergence_time, errors_deg, outputs, run_firmware, sim_frames
+    from tools.sim.harness import convergence_time, errors_deg, outputs, run_firmware, sim_frames
     _, f1 = sim_frames(duration=120.0, seed=3, imu_grade="adis16470")
     learned = run_firmware(f1)[0].calibration()
     assert learned is not None

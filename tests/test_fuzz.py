@@ -4,7 +4,7 @@ The accuracy comparison uses 120 s because over a shorter window the RMS error o
 dominated by which master sets the 10 Hz filter happens to use: dropping a random 1 % of the
 master frames (harmless) moves the 30..60 s pitch RMS by +-40 %, more than the hostile traffic.
 
-Hostile kinds (equal shares, see ``fw_helpers.hostile_mix``): random ids (ours and others) with
+Hostile kinds (equal shares, see ``tools.sim.harness.hostile_mix``): random ids (ours and others) with
 every DLC 0..8 and random payloads; valid frames with another DLC; single bit flips; bursts of
 2..8 bits; exact replays of frames 1..10 s old; valid payloads protected with another data ID.
 """
@@ -18,8 +18,8 @@ from firmware_py.codec import Codec
 from firmware_py.config import default_config
 from firmware_py.frames import Reject
 from firmware_py.loop import Firmware
-from fw_helpers import (KINDS, CheckingFirmware, checked_frames, hostile_mix, outputs, rms_after,
-                        run_firmware, sim_frames)
+from tools.sim.harness import (KINDS, CheckingFirmware, checked_frames, hostile_mix, outputs, rms_after,
+                               run_firmware, sim_frames)
 
 N_HOSTILE = 100_000
 pytestmark = pytest.mark.slow     # ~10 s for the whole module (one shared fixture)

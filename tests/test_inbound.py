@@ -10,7 +10,7 @@ from drivers.candump import LogFrame
 from firmware_py.codec import Codec
 from firmware_py.frames import Reject
 from firmware_py.inbound import REPLAY_WINDOW_US
-from fw_helpers import Frame, run_firmware, sim_frames
+from tools.sim.harness import Frame, run_firmware, sim_frames
 from tools.decode import decode_log
 
 CODEC = Codec.from_file()

@@ -7,7 +7,7 @@ import pytest
 from firmware_py.codec import Codec
 from firmware_py.config import default_config, with_overrides
 from firmware_py.frames import Mode
-from fw_helpers import Frame, errors_deg, outputs, run_firmware, sim_frames
+from tools.sim.harness import Frame, errors_deg, outputs, run_firmware, sim_frames
 
 DEG = math.pi / 180
 

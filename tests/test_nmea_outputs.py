@@ -31,7 +31,7 @@ from firmware_py import n2k
 from firmware_py.codec import Codec
 from firmware_py.config import default_config, with_overrides
 from firmware_py.loop import Firmware
-from fw_helpers import frames_of, simulate_run
+from tools.sim.harness import frames_of, simulate_run
 
 EPOCH_US = 1_765_900_000_000_000          # ship time of the run's start (unix us)
 DAY_MS = 86_400_000

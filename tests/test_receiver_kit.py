@@ -19,7 +19,7 @@ from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Diagnostics, SternAccuracy, SternOutput
 from tools.listen import Receiver
 
-from fw_helpers import run_firmware, sim_frames
+from tools.sim.harness import run_firmware, sim_frames
 
 REPO = Path(__file__).resolve().parents[1]
 KIT = REPO / "receiver"

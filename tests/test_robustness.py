@@ -8,8 +8,8 @@ from firmware_py.codec import Codec
 from firmware_py.config import default_config
 from firmware_py.frames import Mode, Reject, SternStatus
 from firmware_py.loop import Firmware
-from fw_helpers import (DEG, Frame, dropout_metrics, errors_deg, frames_of, imu_ids, master_ids,
-                        outputs, patch_signal, raw_of, rms_after, run_firmware, simulate_run)
+from tools.sim.harness import (DEG, Frame, dropout_metrics, errors_deg, frames_of, imu_ids, master_ids,
+                               outputs, patch_signal, raw_of, rms_after, run_firmware, simulate_run)
 
 CODEC = Codec.from_file()
 IDS = CODEC.ids

@@ -16,7 +16,7 @@ from tools import exitcodes
 from tools.selftest import Check, clock_limit_us
 from tools.selftest import main as selftest_main
 
-from fw_helpers import simulate_run
+from tools.sim.harness import simulate_run
 
 LISTEN_S = "1.5"
 

@@ -1,6 +1,8 @@
-"""Shared helpers: run the firmware on simulated frames and compare with truth; hostile traffic.
+"""Test and benchmark harness: run the firmware on simulated frames and compare with truth;
+hostile traffic.
 
-Used by the robustness tests and by ``bench/robustness*.py`` (which put ``tests/`` on the path).
+Used by the tests and by ``bench/robustness*.py`` (an importable module, so that bench/ needs
+nothing from tests/).
 """
 from __future__ import annotations
 
