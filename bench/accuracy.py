@@ -17,11 +17,13 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import Frame, Spread, spread
+from firmware_py.imu_model import IMU_GRADES
+from firmware_py.kalman import FILTERS as KALMAN_FILTERS
 
 SCENARIOS = ("paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
              "ship-flexure", "ship-dropouts")
-GRADES = ("adis16465", "adis16470", "consumer")
-FILTERS = ("paper", "robust", "kf")
+GRADES = IMU_GRADES                     # every firmware IMU preset
+FILTERS = KALMAN_FILTERS                # every filter engine
 FREE = "free-inertial"
 EXTENSION_KEYS = ("estimate_lever_arm", "estimate_mounting", "estimate_delay", "estimate_flexure")
 TAPE_SIGMA_M = 0.1          # lever arm as an integrator measures it with a tape, per axis

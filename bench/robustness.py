@@ -17,12 +17,13 @@ import numpy as np
 
 from firmware_py.codec import Codec
 from firmware_py.config import default_config
+from firmware_py.imu_model import IMU_GRADES
 from firmware_py.loop import Firmware
 from tools.sim.harness import (CheckingFirmware, checked_frames, convergence_time, dropout_metrics,
                                errors_deg, frames_of, hostile_mix, master_ids, outputs, rms_after,
                                run_firmware, simulate_run, time_to)
 
-GRADES = ("adis16465", "adis16470", "consumer")
+GRADES = IMU_GRADES                     # every firmware IMU preset
 GAPS = (1.0, 10.0, 60.0, 300.0)
 GAP_START = 100.0
 

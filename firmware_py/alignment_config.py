@@ -120,8 +120,10 @@ class AlignmentConfig:
             bad("imu", "must be an ImuNoise")
 
     @classmethod
-    def from_firmware(cls, a, rates) -> "AlignmentConfig":
-        """From :class:`firmware_py.config.AlignmentSection` and ``RatesSection``."""
+    def from_firmware(cls, a, rates, thresholds) -> "AlignmentConfig":
+        """From :class:`firmware_py.config.AlignmentSection`, ``RatesSection`` and
+        ``ThresholdsSection`` (its ``max_master_age_s`` is the engine's too: one configured value
+        for the loop's stale gate and the engine's age check)."""
         return cls(filter=a.filter, h_variant=a.h_variant, rate_source=a.rate_source,
                    lever_arm=tuple(a.lever_arm_m), lever_arm_sigma=a.lever_arm_sigma_m,
                    mounting=tuple(a.mounting_rad), mounting_sigma=radians(a.mounting_sigma_deg),
@@ -135,4 +137,5 @@ class AlignmentConfig:
                    delay=a.delay_s, delay_sigma=a.delay_sigma_s,
                    flexure_sigma=radians(a.flexure_sigma_arcmin / 60.0),
                    # 2nd-order Markov: beta = 2.146 / correlation time
-                   flexure_beta=2.146 / a.flexure_tau_s)
+                   flexure_beta=2.146 / a.flexure_tau_s,
+                   max_master_age_s=thresholds.max_master_age_s)

@@ -37,15 +37,16 @@ class Parser(argparse.ArgumentParser):
 def bus_options(ap: argparse.ArgumentParser, default_from_config: bool = False) -> None:
     """--interface/--channel with the one default bus of every command (the configuration's, so
     run, emulate, listen and monitor meet on it without flags)."""
-    from firmware_py.config import default_config
+    from firmware_py.config import BUS_INTERFACES, default_config
     bus = default_config().bus
+    interfaces = " | ".join(BUS_INTERFACES)
     if default_from_config:
-        ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast "
+        ap.add_argument("--interface", default=None, help=f"{interfaces} "
                         f"(default: the configuration's, built in {bus.interface})")
         ap.add_argument("--channel", default=None, help="e.g. can0, vcan0; udp_multicast: a group "
                         f"address (default: the configuration's, built in {bus.channel})")
     else:
-        ap.add_argument("--interface", default=bus.interface, help="socketcan | virtual | udp_multicast")
+        ap.add_argument("--interface", default=bus.interface, help=interfaces)
         ap.add_argument("--channel", default=bus.channel, help="e.g. can0, vcan0; udp_multicast: a group address")
 
 

@@ -188,7 +188,7 @@ def plot(result: CosimResult, arrays, err, path: Path, converge_s: float) -> Pat
 def main(argv: list[str] | None = None) -> int:
     from firmware_py.config import AlignmentSection
     from tools.sim.scenarios import SCENARIOS
-    from tools.sim.sensors import IMU_GRADES
+    from firmware_py.imu_model import IMU_GRADES     # the firmware's grades (the simulator has each)
     default_grade = AlignmentSection().imu_grade      # the firmware's default: one place
     ap = Parser(prog="shipatt demo", description=__doc__)
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tools.args import Parser
 from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
+from tools.sim.sensors import IMU_GRADES
 from tools.sim.simulation import simulate
 from tools.sim.writers import write_outputs
 # the simulator's names as importers on branches in flight spell them; new code imports the parts
@@ -39,7 +40,8 @@ def main_sim(argv=None) -> int:
     ap.add_argument("-o", "--output", help="output directory (created if missing; required)")
     ap.add_argument("--outdir", dest="output", help=argparse.SUPPRESS)   # old spelling, kept for scripts
     ap.add_argument("--duration", type=float, default=None, help="override duration_s, s (default: the scenario's)")
-    ap.add_argument("--imu-grade", default=None, help="override the stern IMU grade (default: the scenario's)")
+    ap.add_argument("--imu-grade", default=None, help=f"override the stern IMU grade: {' | '.join(IMU_GRADES)} "
+                    "(default: the scenario's)")
     ap.add_argument("--no-csv", action="store_true", help="write truth.npz only")
     args = ap.parse_args(argv)
     if args.output is None:
