@@ -1,16 +1,13 @@
-"""Layering and import graph: firmware_py imports nothing from drivers/ or tools/, drivers/
-nothing from tools/, and there are no import cycles among the three packages (every import
-counts, also the ones inside functions)."""
+"""Layering and import graph: firmware_py imports nothing from drivers/, tools/ or bench/, drivers/
+nothing from tools/ or bench/, bench/ nothing from tests/, and there are no import cycles among
+the four packages (every import counts, also the ones inside functions)."""
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("firmware_py", "drivers", "tools")
-# cycles in tools/ that issue 12's tools part removes (simulator split);
-# listed so that a new cycle anywhere fails, and a removed one must be taken off this list
-KNOWN_TOOLS_CYCLES: set = set()
+PACKAGES = ("firmware_py", "drivers", "tools", "bench")
 
 
 def _module_name(path: Path) -> str:
@@ -20,26 +17,35 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _imported_names(mod: str, path: Path) -> list[str]:
+    """Every module name ``path`` imports (absolute; ``from a import b`` gives ``a`` and ``a.b``)."""
+    pkg = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                base = ".".join(up + ([base] if base else []))
+            out += [base] + [f"{base}.{a.name}" for a in node.names]
+    return out
+
+
+def _files(packages=PACKAGES) -> dict[str, Path]:
+    return {(_module_name(p)): p for pkg in packages for p in (ROOT / pkg).rglob("*.py")}
+
+
 def _graph() -> dict[str, set[str]]:
-    files = {(_module_name(p)): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+    files = _files()
     graph: dict[str, set[str]] = {m: set() for m in files}
     for mod, path in files.items():
-        pkg = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom):
-                base = node.module or ""
-                if node.level:
-                    up = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
-                    base = ".".join(up + ([base] if base else []))
-                names = [base] + [f"{base}.{a.name}" for a in node.names]
-            for n in names:
-                while n and n not in files:
-                    n = n.rpartition(".")[0]
-                if n and n != mod:
-                    graph[mod].add(n)
+        for n in _imported_names(mod, path):
+            while n and n not in files:
+                n = n.rpartition(".")[0]
+            if n and n != mod:
+                graph[mod].add(n)
     return graph
 
 
@@ -85,13 +91,25 @@ def test_layers_only_import_downwards():
             if top == "firmware_py":
                 assert dtop == "firmware_py", f"{mod} imports {d}: firmware_py/ must stay pure"
             if top == "drivers":
-                assert dtop != "tools", f"{mod} imports {d}: drivers/ must not depend on tools/"
+                assert dtop in ("firmware_py", "drivers"), f"{mod} imports {d}: drivers/ must not depend on {dtop}/"
+            if top == "tools":
+                assert dtop != "bench" or mod == "tools.bench", f"{mod} imports {d}: only the bench command loads bench/"
 
 
 def test_no_import_cycles():
-    cycles = set(_cycles(_graph()))
-    assert cycles <= KNOWN_TOOLS_CYCLES, f"import cycles: {sorted(map(sorted, cycles - KNOWN_TOOLS_CYCLES))}"
-    assert not any(m.startswith(("firmware_py", "drivers")) for c in cycles for m in c)
+    cycles = _cycles(_graph())
+    assert not cycles, f"import cycles: {sorted(map(sorted, cycles))}"
+
+
+def test_bench_imports_nothing_from_tests():
+    # tests/ is not a package: its modules are imported by their bare names once it is on sys.path
+    test_modules = {p.stem for p in (ROOT / "tests").glob("*.py")} | {"tests"}
+    for mod, path in _files(("bench",)).items():
+        for n in _imported_names(mod, path):
+            assert n.split(".")[0] not in test_modules, f"{mod} imports {n} from tests/"
+        assert "tests" not in {c.value for c in ast.walk(ast.parse(path.read_text()))
+                               if isinstance(c, ast.Constant) and isinstance(c.value, str)}, \
+            f"{mod} names the tests/ directory (a sys.path entry?): move what it needs out of tests/"
 
 
 def test_the_cycle_finder_finds_a_cycle():
