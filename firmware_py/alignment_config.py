@@ -120,7 +120,7 @@ class AlignmentConfig:
             bad("imu", "must be an ImuNoise")
 
     @classmethod
-    def from_firmware(cls, a, rates, thresholds) -> "AlignmentConfig":
+    def from_firmware(cls, a, rates, *, thresholds) -> "AlignmentConfig":
         """From :class:`firmware_py.config.AlignmentSection`, ``RatesSection`` and
         ``ThresholdsSection`` (its ``max_master_age_s`` is the engine's too: one configured value
         for the loop's stale gate and the engine's age check)."""

@@ -408,7 +408,7 @@ class Firmware:
         self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
 
     def _alignment_config(self, warm: bool = False) -> AlignmentConfig:
-        c = AlignmentConfig.from_firmware(self.cfg.alignment, self.cfg.rates, self.cfg.thresholds)
+        c = AlignmentConfig.from_firmware(self.cfg.alignment, self.cfg.rates, thresholds=self.cfg.thresholds)
         if warm:
             # stored values are better known than the configured ones; not too tight, so that a
             # unit re-mounted since the save still converges (the innovation gate adapts)

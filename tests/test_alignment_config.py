@@ -20,7 +20,7 @@ DELIBERATE = {"estimate_accel_scale": (True, False), "master_period_s": (0.02, N
 
 def test_engine_defaults_agree_with_the_firmware_configuration():
     c = fwcfg.default_config()
-    fw, study = AlignmentConfig.from_firmware(c.alignment, c.rates, c.thresholds), AlignmentConfig()
+    fw, study = AlignmentConfig.from_firmware(c.alignment, c.rates, thresholds=c.thresholds), AlignmentConfig()
     diff = {f.name: (getattr(fw, f.name), getattr(study, f.name)) for f in fields(fw)
             if getattr(fw, f.name) != getattr(study, f.name)}
     assert diff.keys() == DELIBERATE.keys()
@@ -34,7 +34,7 @@ def test_every_configurable_choice_builds_an_engine(key, choices):
     c = fwcfg.default_config()
     for v in choices:
         cfg = fwcfg.with_overrides(c, "alignment", **{key: v})
-        TransferAlignment(AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, cfg.thresholds))
+        TransferAlignment(AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, thresholds=cfg.thresholds))
     with pytest.raises(fwcfg.ConfigError, match=key):
         fwcfg.with_overrides(c, "alignment", **{key: "no-such-choice"})
 
@@ -43,7 +43,7 @@ def test_shared_bounds_apply_on_both_sides():
     c = fwcfg.default_config()
     edge = [0.0, -LEVER_ARM_MAX_M, 0.0]
     cfg = fwcfg.with_overrides(c, "alignment", lever_arm_m=edge, delay_s=DELAY_MAX_S)
-    AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, cfg.thresholds)          # at the bound: accepted
+    AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, thresholds=cfg.thresholds)          # at the bound: accepted
     with pytest.raises(fwcfg.ConfigError, match="lever_arm_m"):
         fwcfg.with_overrides(c, "alignment", lever_arm_m=[0.0, -LEVER_ARM_MAX_M - 1, 0.0])
     with pytest.raises(fwcfg.ConfigError, match="delay_s"):
@@ -63,11 +63,11 @@ def test_every_block_switch_is_a_key_on_both_sides():
     c = fwcfg.default_config()
     for sw in BLOCK_SWITCHES:       # each switch reaches the engine
         cfg = fwcfg.with_overrides(c, "alignment", **{sw: False})
-        assert getattr(AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, cfg.thresholds), sw) is False
+        assert getattr(AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, thresholds=cfg.thresholds), sw) is False
 
 
 def test_the_configured_master_age_reaches_the_engine():
     # one configured value for the loop's stale gate and the engine's age check
     cfg = fwcfg.default_config()
     cfg = replace(cfg, thresholds=replace(cfg.thresholds, max_master_age_s=0.25))
-    assert AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, cfg.thresholds).max_master_age_s == 0.25
+    assert AlignmentConfig.from_firmware(cfg.alignment, cfg.rates, thresholds=cfg.thresholds).max_master_age_s == 0.25
