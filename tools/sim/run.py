@@ -21,8 +21,8 @@ import numpy as np
 from firmware_py import attitude as att
 from firmware_py import earth
 from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
-from tools.sim.sensors import (MasterErrors, TriadErrors, corrupt_triad, get_imu_grade,
-                               master_errors)
+from tools.sim.sensors import (MasterErrors, TriadErrors, corrupt_imu_widened, corrupt_triad, get_imu_grade,
+                               master_errors, SENSOR_MODELS)
 from tools.sim.truth import TwoBodyModel, build_model, imu_increments
 
 DEG = math.pi / 180.0
@@ -31,6 +31,7 @@ DEG = math.pi / 180.0
 # sea motion or the flexure of the same seed
 STREAM_MOTION, STREAM_FLEX, STREAM_GYRO, STREAM_ACCEL, STREAM_MASTER, STREAM_POS = range(6)
 N_STREAMS = 6
+WIDENED_STREAM = 0x51DE         # the widened sensor model's own stream ([seed, this])
 
 
 def _rngs(seed: int, n: int = N_STREAMS):
@@ -180,8 +181,14 @@ def simulate(scenario: Scenario, seed: int) -> SimRun:
     t = t_us * 1e-6
     dth, dv = imu_increments(model, t)
     grade = get_imu_grade(scenario.imu_grade)
-    gyro, gerr = corrupt_triad(dth / dt, grade.gyro, dt, r_gyro)
-    accel, aerr = corrupt_triad(dv / dt, grade.accel, dt, r_accel)
+    if scenario.sensor_model == "widened":
+        # own stream (not r_gyro/r_accel): the datasheet path's draws stay exactly as they were
+        r_wide = np.random.default_rng([seed, WIDENED_STREAM])
+        (gyro, gerr), (accel, aerr) = corrupt_imu_widened(dth / dt, dv / dt, grade,
+                                                          scenario.imu_grade, dt, r_wide)
+    else:
+        gyro, gerr = corrupt_triad(dth / dt, grade.gyro, dt, r_gyro)
+        accel, aerr = corrupt_triad(dv / dt, grade.accel, dt, r_accel)
 
     kin = model.evaluate(t)
     truth = Truth(
@@ -452,6 +459,9 @@ def main_sim(argv=None) -> int:
     ap.add_argument("-o", "--outdir", required=True, help="output directory")
     ap.add_argument("--duration", type=float, default=None, help="override duration_s")
     ap.add_argument("--imu-grade", default=None, help="override the stern IMU grade")
+    ap.add_argument("--sensor-model", default=None, choices=SENSOR_MODELS,
+                    help="override the IMU error model: datasheet (what the filter assumes) or "
+                         "widened (full misalignment, g-sensitivity, tempco, asymmetry; docs/simulator.md)")
     ap.add_argument("--no-csv", action="store_true", help="write truth.npz only")
     args = ap.parse_args(argv)
     try:
@@ -461,6 +471,8 @@ def main_sim(argv=None) -> int:
             kw["duration_s"] = args.duration
         if args.imu_grade is not None:
             kw["imu_grade"] = args.imu_grade
+        if args.sensor_model is not None:
+            kw["sensor_model"] = args.sensor_model
         if kw:
             sc = sc.with_overrides(**kw)
     except ValueError as e:

@@ -16,7 +16,8 @@ import numpy as np
 
 from tools.sim import tomlio
 from tools.sim.motion import Pulse, ShipMotion, Sinusoid, VehicleMotion
-from tools.sim.sensors import Dropout, MasterParams, TransportParams, get_imu_grade
+from tools.sim.sensors import (SENSOR_MODELS, Dropout, MasterParams, TransportParams, get_imu_grade,
+                               get_widened_grade)
 from tools.sim.truth import FlexureParams
 
 DEG = math.pi / 180.0
@@ -35,6 +36,7 @@ class SeaState:
 
 
 SEA_STATES: dict[int, SeaState] = {
+    2: SeaState((1.5 * DEG, 8.0), (0.5 * DEG, 5.5), (0.3 * DEG, 10.0), (0.15, 5.5), (0.05, 7.0), (0.1, 8.0)),
     3: SeaState((3.0 * DEG, 9.0), (1.0 * DEG, 6.0), (0.5 * DEG, 10.0), (0.3, 6.0), (0.1, 7.0), (0.2, 9.0)),
     4: SeaState((6.0 * DEG, 9.0), (2.0 * DEG, 6.0), (1.0 * DEG, 10.0), (0.6, 6.5), (0.2, 7.0), (0.4, 9.0)),
     5: SeaState((10.0 * DEG, 9.0), (3.0 * DEG, 6.0), (2.0 * DEG, 10.0), (1.0, 7.0), (0.4, 7.5), (0.8, 9.0)),
@@ -148,6 +150,7 @@ class Scenario:
         sigma_rad=(1.0 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN), tau_s=(8.0, 8.0, 12.0)))
     imu_grade: str = "adis16465"
     imu_temp_c: float = 25.0
+    sensor_model: str = "datasheet"         # "datasheet" | "widened" (tools/sim/sensors.py)
     ship: ShipParams = field(default_factory=ShipParams)
     vehicle: VehicleMotion = field(default_factory=VehicleMotion)
     master: MasterParams = field(default_factory=MasterParams)
@@ -157,6 +160,10 @@ class Scenario:
         if self.body not in ("ship", "vehicle"):
             raise ValueError(f"body {self.body!r}: use 'ship' or 'vehicle'")
         get_imu_grade(self.imu_grade)
+        if self.sensor_model not in SENSOR_MODELS:
+            raise ValueError(f"sensor_model {self.sensor_model!r}: use one of {', '.join(SENSOR_MODELS)}")
+        if self.sensor_model == "widened":
+            get_widened_grade(self.imu_grade)
         for name in ("imu_rate_hz", "master_rate_hz", "position_rate_hz"):
             r = getattr(self, name)
             if r <= 0 or abs(1e6 / r - round(1e6 / r)) > 1e-9:
@@ -267,9 +274,51 @@ def _ship_dropouts() -> Scenario:
     return sc
 
 
+def _ship_harbour() -> Scenario:
+    # moored / manoeuvring in a harbour: almost no excitation, the hard case for observability
+    # (tilt against accelerometer bias, heading against gyro bias)
+    ship = ShipParams(sea_state=1, speed_mps=1.0, roll_amp_rad=0.4 * DEG, roll_period_s=7.0,
+                      pitch_amp_rad=0.15 * DEG, pitch_period_s=5.0, yaw_amp_rad=0.1 * DEG,
+                      yaw_period_s=12.0, heave_amp_m=0.05, heave_period_s=5.0, surge_amp_m=0.02,
+                      surge_period_s=7.0, sway_amp_m=0.03, sway_period_s=8.0)
+    return Scenario(name="ship-harbour", description="calm harbour: 1 m/s, roll 0.4 deg at 7 s, "
+                    "no course change", ship=ship)
+
+
+def _ship_straight() -> Scenario:
+    sc = _ship(3)
+    sc.name = "ship-straight"
+    sc.description = "sea state 3, straight run at 8 m/s due east (no course change)"
+    sc.ship.turns = []
+    sc.ship.course_rad = 90 * DEG
+    return sc
+
+
+def _ship_consumer_calm() -> Scenario:
+    # the issue-13 field case: consumer-grade IMU with the widened sensor model in a calm sea
+    sc = _ship(3)
+    sc.name = "ship-consumer-calm"
+    sc.description = ("issue-13 field case: consumer IMU, widened sensor model (10 mg, 3000 ppm, "
+                      "0.3 deg full misalignment), sea state 3, straight")
+    sc.ship.turns = []
+    sc.imu_grade = "consumer"
+    sc.sensor_model = "widened"
+    return sc
+
+
+def _ship_turns() -> Scenario:
+    sc = _ship(4)
+    sc.name = "ship-turns"
+    sc.description = "sea state 4, a +90 deg turn at 60 s, -90 at 200 s, +45 at 360 s, -45 at 480 s"
+    sc.ship.turns = [Pulse(60.0, 60.0, 90 * DEG), Pulse(200.0, 60.0, -90 * DEG),
+                     Pulse(360.0, 40.0, 45 * DEG), Pulse(480.0, 40.0, -45 * DEG)]
+    return sc
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _paper_vehicle_1(), _paper_vehicle_2(), _ship(3), _ship(4), _ship(5), _ship(6),
-    _ship_flexure(), _ship_dropouts())}
+    _ship_flexure(), _ship_dropouts(), _ship(2), _ship_harbour(), _ship_straight(), _ship_turns(),
+    _ship_consumer_calm())}
 
 
 def get_scenario(name: str) -> Scenario:

@@ -203,3 +203,147 @@ class TransportParams:
     frame_loss: float = 0.0
     clock_offset_us: int = 0
     dropouts: list[Dropout] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------- widened model
+# Opt-in (``Scenario.sensor_model = "widened"``): errors the filter does NOT model, to test whether
+# its sigma stays honest on data it was not designed for (issue 13). The datasheet model above is
+# untouched, so every existing scenario keeps producing the same bytes.
+
+SENSOR_MODELS = ("datasheet", "widened")
+
+
+@dataclass
+class WidenedTriad:
+    """Extra error terms of one triad, beyond :class:`SensorAxisGrade` (SI units).
+
+    ``turn_on_bias`` is the datasheet-class limit: each axis draws its magnitude uniformly in
+    ``turn_on_factor`` x the limit with a random sign (at and beyond the limit, never a benign
+    1-sigma draw). ``misalignment`` is the 1-sigma of each of the six off-diagonal elements drawn
+    independently (full 3x3, not only the symmetric part). ``scale_factor`` per axis 1-sigma,
+    ``scale_asymmetry`` 1-sigma of the difference between positive and negative input scale.
+    ``bias_tempco`` 1-sigma bias change per kelvin; ``g_sensitivity`` (gyro only) 1-sigma of each
+    element of the 3x3 linear-g matrix, rad/s per m/s^2.
+    """
+    turn_on_bias: float
+    scale_factor: float
+    misalignment: float
+    scale_asymmetry: float
+    bias_tempco: float
+    g_sensitivity: float = 0.0
+
+
+@dataclass
+class WidenedGrade:
+    gyro: WidenedTriad
+    accel: WidenedTriad
+    triad_rotation_rad: float       # 1-sigma per axis of the accel triad's rotation vs the gyro triad
+    turn_on_factor: tuple[float, float] = (1.0, 1.5)
+    warmup_k: float = 8.0           # case temperature rise over the run, K (self heating)
+    warmup_tau_s: float = 300.0
+
+
+MG = 1e-3 * G0
+PPM = 1e-6
+DPS = DEG                           # deg/s in rad/s
+
+# Magnitudes: the grade's datasheet-class limits (ADIS16465-1 / ADIS16470 data sheets give bias
+# repeatability, scale, misalignment, linear-g and tempco limits of this order); consumer values
+# from the issue's measured field case (10 mg, 3000 ppm, 0.3 deg per element). Assumed, not
+# per-unit measurements; see docs/simulator.md.
+WIDENED_GRADES: dict[str, WidenedGrade] = {
+    "adis16465": WidenedGrade(
+        WidenedTriad(turn_on_bias=0.1 * DPS, scale_factor=1e-3, misalignment=0.05 * DEG,
+                     scale_asymmetry=300 * PPM, bias_tempco=0.001 * DPS,
+                     g_sensitivity=0.005 * DPS / G0),
+        WidenedTriad(turn_on_bias=2 * MG, scale_factor=1e-3, misalignment=0.05 * DEG,
+                     scale_asymmetry=300 * PPM, bias_tempco=0.01 * MG),
+        triad_rotation_rad=0.05 * DEG),
+    "adis16470": WidenedGrade(
+        WidenedTriad(turn_on_bias=0.2 * DPS, scale_factor=3e-3, misalignment=0.1 * DEG,
+                     scale_asymmetry=1000 * PPM, bias_tempco=0.002 * DPS,
+                     g_sensitivity=0.01 * DPS / G0),
+        WidenedTriad(turn_on_bias=5 * MG, scale_factor=3e-3, misalignment=0.1 * DEG,
+                     scale_asymmetry=1000 * PPM, bias_tempco=0.05 * MG),
+        triad_rotation_rad=0.1 * DEG),
+    "consumer": WidenedGrade(
+        WidenedTriad(turn_on_bias=1.0 * DPS, scale_factor=3000 * PPM, misalignment=0.3 * DEG,
+                     scale_asymmetry=1000 * PPM, bias_tempco=0.01 * DPS,
+                     g_sensitivity=0.1 * DPS / G0),
+        WidenedTriad(turn_on_bias=10 * MG, scale_factor=3000 * PPM, misalignment=0.3 * DEG,
+                     scale_asymmetry=1000 * PPM, bias_tempco=0.2 * MG),
+        triad_rotation_rad=0.3 * DEG),
+}
+
+
+def get_widened_grade(name: str) -> WidenedGrade:
+    try:
+        return WIDENED_GRADES[name]
+    except KeyError:
+        raise ValueError(f"no widened sensor model for IMU grade {name!r}; known: "
+                         f"{', '.join(WIDENED_GRADES)}") from None
+
+
+def rotation_matrix(rv: np.ndarray) -> np.ndarray:
+    """Rotation matrix exp([rv x]) (Rodrigues)."""
+    a = float(np.linalg.norm(rv))
+    k = np.array([[0.0, -rv[2], rv[1]], [rv[2], 0.0, -rv[0]], [-rv[1], rv[0], 0.0]])
+    if a < 1e-12:
+        return np.eye(3) + k
+    return np.eye(3) + math.sin(a) / a * k + (1.0 - math.cos(a)) / (a * a) * (k @ k)
+
+
+def warmup_temperature(t_s: np.ndarray, w: WidenedGrade) -> np.ndarray:
+    """Case temperature rise above the turn-on temperature, K (first-order self-heating)."""
+    return w.warmup_k * (1.0 - np.exp(-t_s / w.warmup_tau_s))
+
+
+def corrupt_triad_widened(mean_true: np.ndarray, grade: SensorAxisGrade, wide: WidenedTriad,
+                          w: WidenedGrade, dt: float, rng: np.random.Generator,
+                          rotation: np.ndarray | None = None,
+                          specific_force: np.ndarray | None = None):
+    """Measured mean values (N, 3) and realized errors under the widened model.
+
+        y = M (R x) + A |R x| + b_on + b_m(t) + k_T dT(t) + G f + n
+
+    ``R`` a small rotation of the triad (accel vs gyro), ``M = I + diag(s) + full off-diagonal``,
+    ``A = diag(asym) / 2`` (scale differs by ``asym`` between positive and negative inputs),
+    ``G`` the gyro linear-g matrix applied to the true specific force ``f``; then the grade's
+    quantization and saturation as in :func:`corrupt_triad`. Noise and bias instability are the
+    datasheet grade's.
+    """
+    n = len(mean_true)
+    lo, hi = w.turn_on_factor
+    b_on = rng.uniform(lo, hi, 3) * rng.choice([-1.0, 1.0], 3) * wide.turn_on_bias
+    b_m = markov1(n, grade.bias_instability, grade.bias_tau_s, dt, rng)
+    mat = np.eye(3) + np.diag(rng.standard_normal(3) * wide.scale_factor)
+    off = rng.standard_normal((3, 3)) * wide.misalignment
+    np.fill_diagonal(off, 0.0)
+    mat = mat + off
+    if rotation is not None:
+        mat = mat @ rotation
+    asym = rng.standard_normal(3) * wide.scale_asymmetry
+    tempco = rng.standard_normal(3) * wide.bias_tempco
+    gsens = rng.standard_normal((3, 3)) * wide.g_sensitivity
+    t_s = np.arange(1, n + 1) * dt
+    x = mean_true @ mat.T
+    y = x + 0.5 * asym * np.abs(x)
+    bias = b_on + b_m + np.outer(warmup_temperature(t_s, w), tempco)
+    if specific_force is not None and wide.g_sensitivity > 0.0:
+        bias = bias + specific_force @ gsens.T
+    y = y + bias + rng.standard_normal((n, 3)) * (grade.white / math.sqrt(dt))
+    y = quantize_increments(y * dt, grade.quantization * dt) / dt
+    sat = np.any(np.abs(y) > grade.range, axis=1)
+    y = np.clip(y, -grade.range, grade.range)
+    return y, TriadErrors(b_on, bias, mat, sat)
+
+
+def corrupt_imu_widened(gyro_true: np.ndarray, accel_true: np.ndarray, grade: ImuGrade,
+                        grade_name: str, dt: float, rng: np.random.Generator):
+    """Both triads under the widened model: ((gyro, gerr), (accel, aerr))."""
+    w = get_widened_grade(grade_name)
+    rot = rotation_matrix(rng.standard_normal(3) * w.triad_rotation_rad)
+    g = corrupt_triad_widened(gyro_true, grade.gyro, w.gyro, w, dt, rng,
+                              specific_force=accel_true)
+    a = corrupt_triad_widened(accel_true, grade.accel, w.accel, w, dt, rng, rotation=rot)
+    return g, a
