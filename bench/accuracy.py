@@ -208,24 +208,38 @@ def run_job(args: tuple) -> list[RunResult]:
     return out
 
 
+def map_jobs(fn, jobs: list, workers: int, progress=None) -> list:
+    """``[fn(j) for j in jobs]`` on ``workers`` processes (results in completion order, each tagged
+    with its job index). The one place a process pool is used: swap the runner here."""
+    out: list = []
+    if workers <= 1:
+        for i, j in enumerate(jobs):
+            out.append((i, fn(j)))
+            if progress:
+                progress(i + 1, len(jobs))
+        return out
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    with ctx.Pool(workers) as pool:
+        for n, res in enumerate(pool.imap_unordered(_indexed, [(fn, i, j) for i, j in enumerate(jobs)])):
+            out.append(res)
+            if progress:
+                progress(n + 1, len(jobs))
+    return out
+
+
+def _indexed(args):
+    fn, i, job = args
+    return i, fn(job)
+
+
 def run_matrix(spec: MatrixSpec, progress=None) -> tuple[list[RunResult], float]:
     """Run every job on ``spec.jobs`` worker processes; returns (results, wall seconds)."""
     jobs = [(s, g, seed, spec.duration_s, spec.converge_s, spec.variants)
             for s in spec.scenarios for g in spec.grades for seed in spec.seeds]
     t0 = time.perf_counter()
     results: list[RunResult] = []
-    if spec.jobs <= 1:
-        for i, j in enumerate(jobs):
-            results += run_job(j)
-            if progress:
-                progress(i + 1, len(jobs))
-    else:
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        with ctx.Pool(spec.jobs) as pool:
-            for i, res in enumerate(pool.imap_unordered(run_job, jobs)):
-                results += res
-                if progress:
-                    progress(i + 1, len(jobs))
+    for _i, res in map_jobs(run_job, jobs, spec.jobs, progress):
+        results += res
     order = {(s, g, seed): i for i, (s, g, seed, *_r) in enumerate(jobs)}
     results.sort(key=lambda r: (order[(r.scenario, r.grade, r.seed)], r.variant))
     return results, time.perf_counter() - t0
@@ -421,3 +435,295 @@ def results_json(results: list[RunResult]) -> list[dict]:
                                         "valid_frac", "final_mode", "wall_s")}
         out.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()})
     return out
+
+
+# --------------------------------------------------------------------------- consistency (issue 13)
+# Monte Carlo of the DEFAULT configuration on the widened sensor models: is the reported sigma
+# honest, and is the default as good as the best preset? One job = one simulated (scenario, grade,
+# seed); every configuration runs on the same frames.
+
+CONSISTENCY_SCENARIOS = ("ship-ss2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6", "ship-harbour",
+                         "ship-turns")
+PRESETS = ("adis16465", "adis16470", "consumer")        # imu_grade presets of the firmware
+DEFAULT = "default"
+# named configurations: overrides of the [alignment] section on top of the default configuration
+# (the tape-measured lever arm is always set); "default" = nothing else changed
+CONFIGS: dict[str, dict] = {DEFAULT: {}, **{f"preset:{p}": {"imu_grade": p} for p in PRESETS},
+                            "paper": {"filter": "paper"}}
+AXES = ("roll", "pitch", "heading")
+
+
+@dataclass
+class ConsistencySpec:
+    scenarios: tuple = CONSISTENCY_SCENARIOS
+    grades: tuple = GRADES
+    configs: tuple = (DEFAULT, *(f"preset:{p}" for p in PRESETS))
+    seeds: tuple = tuple(range(1, 21))
+    duration_s: float = 180.0
+    converge_s: float = 60.0
+    sensor_model: str = "widened"
+    jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+
+
+@dataclass
+class AxisConsistency:
+    rms_deg: float
+    inside_3sigma: float          # fraction of valid outputs after convergence with |e| <= 3 sigma
+    nees: float                   # mean (e / sigma)^2 over the same outputs; 1 = consistent
+    longest_bad_s: float          # longest stretch flagged valid or ALIGNED with |e| > 3 sigma
+
+
+@dataclass
+class ConsistencyResult:
+    scenario: str
+    grade: str
+    seed: int
+    config: str
+    axes: list                    # AxisConsistency per roll, pitch, heading
+    nees: float                   # 3-axis mean NEES after convergence; 3 = consistent
+    valid_frac: float             # valid outputs / outputs after convergence
+    aligned_frac: float           # ALIGNED outputs / outputs after convergence
+
+
+def _longest_run_s(t_s: np.ndarray, bad: np.ndarray, period_s: float) -> float:
+    """Longest contiguous stretch of ``bad`` outputs, in seconds (one output = one period)."""
+    if not np.any(bad):
+        return 0.0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    starts, ends = edges[::2], edges[1::2] - 1
+    return float(np.max(t_s[ends] - t_s[starts]) + period_s)
+
+
+def consistency_metrics(t_s, err, sig, valid, aligned, converge_s: float):
+    """Per-axis consistency of one run; ``err``/``sig`` (N, 3) rad, ``valid``/``aligned`` (N,) bool.
+
+    Scored after ``converge_s`` from the first output: RMS and the 3-sigma fraction on valid
+    outputs; the longest time an output was claimed good (valid flag or ALIGNED mode) while its
+    error exceeded 3 sigma. Returns (axes, nees3, valid_frac, aligned_frac).
+    """
+    t_s = np.asarray(t_s, float)
+    err, sig = np.asarray(err, float).reshape(-1, 3), np.asarray(sig, float).reshape(-1, 3)
+    valid, aligned = np.asarray(valid, bool), np.asarray(aligned, bool)
+    if len(t_s) == 0:
+        return [AxisConsistency(math.nan, math.nan, math.nan, 0.0)] * 3, math.nan, 0.0, 0.0
+    late = t_s >= t_s[0] + converge_s
+    period = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 0.0
+    use = late & valid & np.all(sig > 0, axis=1)
+    z = np.abs(err) / np.where(sig > 0, sig, np.nan)
+    axes = []
+    for i in range(3):
+        e, zi = err[use, i], z[use, i]
+        claimed_bad = late & (valid | aligned) & ~(z[:, i] <= 3.0)
+        axes.append(AxisConsistency(
+            rms_deg=float(np.degrees(np.sqrt(np.mean(e * e)))) if len(e) else math.nan,
+            inside_3sigma=float(np.mean(zi <= 3.0)) if len(zi) else math.nan,
+            nees=float(np.mean(zi * zi)) if len(zi) else math.nan,
+            longest_bad_s=_longest_run_s(t_s, claimed_bad, period)))
+    nees3 = float(np.mean(np.sum(z[use] ** 2, axis=1))) if np.any(use) else math.nan
+    n_late = max(int(np.sum(late)), 1)
+    return axes, nees3, float(np.sum(valid & late) / n_late), float(np.sum(aligned & late) / n_late)
+
+
+def consistency_config(name: str, lever_arm_m):
+    from firmware_py.config import default_config, with_overrides
+    try:
+        over = CONFIGS[name]
+    except KeyError:
+        raise ValueError(f"unknown configuration {name!r}; known: {', '.join(CONFIGS)}") from None
+    return with_overrides(default_config(), "alignment", lever_arm_m=list(lever_arm_m), **over)
+
+
+def run_consistency_job(args: tuple) -> list[ConsistencyResult]:
+    scenario_name, grade, seed, duration_s, converge_s, configs, sensor_model = args
+    from firmware_py.codec import Codec
+    from firmware_py.frames import Mode
+    from tools.sim.run import inbound_frames, simulate
+    from tools.sim.scenarios import get_scenario
+
+    scn = get_scenario(scenario_name).with_overrides(duration_s=duration_s, imu_grade=grade,
+                                                     sensor_model=sensor_model)
+    run = simulate(scn, seed)
+    frames = [Frame(t, c, d) for t, c, d in inbound_frames(run, Codec.from_file(), seed)]
+    lever = tape_lever_arm(scn, seed)
+    out, seen = [], {}
+    for name in configs:
+        cfg = consistency_config(name, lever)
+        key = repr(cfg)         # a preset equal to the default (adis16470) is replayed once
+        if key not in seen:
+            t_s, err, sig, valid, modes = _replay_outputs(run, frames, cfg)
+            seen[key] = consistency_metrics(t_s, err, sig, valid, modes == int(Mode.ALIGNED), converge_s)
+        out.append(ConsistencyResult(scenario_name, grade, seed, name, *seen[key]))
+    return out
+
+
+def _replay_outputs(run, frames, cfg):
+    """(t_s, err (N,3), sigma (N,3), valid, mode) of every STERN output of one replay."""
+    from drivers.firmware_host import replay
+    from firmware_py.codec import Codec
+    from firmware_py.frames import SternOutput
+    from firmware_py.loop import Firmware
+    from tools.evaluate import attitude_errors
+    from tools.listen import Receiver
+
+    fw = Firmware(cfg, Codec.from_file())
+    rx = Receiver(Codec.from_file())
+    sigmas: list = []
+    nan3 = (math.nan,) * 3
+
+    def sink(t_us, cid, data):
+        if isinstance(rx.on_frame(t_us, cid, data), SternOutput):
+            sigmas.append(fw.ta.attitude_sigma() if fw.ta is not None else nan3)
+
+    replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
+    outs = [o for _, o in rx.outputs]
+    tov = np.array([o.tov_us for o in outs], dtype=np.int64)
+    err = attitude_errors([o.roll for o in outs], [o.pitch for o in outs], [o.heading for o in outs],
+                          *run.truth.stern_attitude_at(tov))
+    return (tov / 1e6, err, np.array(sigmas, float).reshape(-1, 3),
+            np.array([o.att_valid for o in outs], bool), np.array([int(o.mode) for o in outs]))
+
+
+def run_consistency(spec: ConsistencySpec, progress=None) -> tuple[list[ConsistencyResult], float]:
+    jobs = [(s, g, seed, spec.duration_s, spec.converge_s, spec.configs, spec.sensor_model)
+            for s in spec.scenarios for g in spec.grades for seed in spec.seeds]
+    t0 = time.perf_counter()
+    done = map_jobs(run_consistency_job, jobs, spec.jobs, progress)
+    results = [r for _i, rs in sorted(done, key=lambda x: x[0]) for r in rs]
+    return results, time.perf_counter() - t0
+
+
+def consistency_table(spec: ConsistencySpec, results: list[ConsistencyResult]) -> list[dict]:
+    """One row per (scenario, grade, config): medians over seeds and the worst seed where it matters."""
+    groups: dict = {}
+    for r in results:
+        groups.setdefault((r.scenario, r.grade, r.config), []).append(r)
+    rows = []
+    for s in spec.scenarios:
+        for g in spec.grades:
+            best = {}
+            for c in spec.configs:
+                rs = groups.get((s, g, c), [])
+                if rs:
+                    best[c] = [float(np.nanmedian([r.axes[i].rms_deg for r in rs])) for i in range(3)]
+            preset_best = [min((v[i] for k, v in best.items() if k.startswith("preset:")), default=math.nan)
+                           for i in range(3)]
+            for c in spec.configs:
+                rs = groups.get((s, g, c), [])
+                if not rs:
+                    continue
+                row = {"scenario": s, "grade": g, "config": c, "seeds": len(rs),
+                       "nees": float(np.nanmedian([r.nees for r in rs])),
+                       "valid": float(np.median([r.valid_frac for r in rs])),
+                       "aligned": float(np.median([r.aligned_frac for r in rs]))}
+                for i, a in enumerate(AXES):
+                    row[f"rms_{a}"] = best[c][i]
+                    # pooled over seeds: a cell passes only if it passes on (almost) every seed
+                    row[f"in3_{a}"] = float(np.nanmean([r.axes[i].inside_3sigma for r in rs]))
+                    row[f"in3min_{a}"] = float(np.nanmin([r.axes[i].inside_3sigma for r in rs]))
+                    row[f"nees_{a}"] = float(np.nanmedian([r.axes[i].nees for r in rs]))
+                    row[f"bad_{a}"] = float(np.max([r.axes[i].longest_bad_s for r in rs]))
+                    row[f"vsbest_{a}"] = best[c][i] / preset_best[i] if preset_best[i] > 0 else math.nan
+                rows.append(row)
+    return rows
+
+
+def _pct(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{100 * x:.1f}"
+
+
+def consistency_markdown(spec: ConsistencySpec, rows: list[dict], wall_s: float, command: str,
+                         machine: str) -> str:
+    L = ["## Consistency (`shipatt bench consistency`)\n",
+         f"Command: `{command}`  ", f"Machine: {machine}  ",
+         f"{len(spec.scenarios)} scenarios x {len(spec.grades)} grades x {len(spec.seeds)} seeds, "
+         f"configurations {', '.join(spec.configs)}; {spec.duration_s:.0f} s per run, scored after "
+         f"{spec.converge_s:.0f} s; sensor model `{spec.sensor_model}`; {wall_s:.0f} s on {spec.jobs} "
+         f"workers, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.\n",
+         "Errors against the simulated truth at STERN_TIME's time of validity, sigma = the filter's "
+         "attitude 1σ at that output. Per axis (roll / pitch / heading): RMS (median over seeds, deg); "
+         "in 3σ = % of valid outputs after convergence with |error| ≤ 3σ (pooled mean over seeds; "
+         "target ≥ 99 %), worst seed in brackets; NEES = mean (e/σ)² per axis (1 = consistent; median "
+         "over seeds) and over 3 axes (3 = consistent); bad = longest time (s) an output was flagged "
+         "valid or ALIGNED while its error exceeded 3σ (worst seed; target ≤ 1 s); vs best = RMS / the "
+         "best preset's RMS (target ≤ 1.10 for `default`).\n",
+         "| scenario | grade | config | RMS r/p/h (deg) | in 3σ % r/p/h [worst] | NEES r/p/h | NEES 3-axis | "
+         "bad s r/p/h | vs best r/p/h | valid % | ALIGNED % |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        f = lambda key, fmt: " / ".join(fmt(r[f"{key}_{a}"]) for a in AXES)  # noqa: E731
+        in3 = " / ".join(f"{_pct(r[f'in3_{a}'])} [{_pct(r[f'in3min_{a}'])}]" for a in AXES)
+        L.append(f"| {r['scenario']} | {r['grade']} | {r['config']} | {f('rms', lambda x: f'{x:.3f}')} | "
+                 f"{in3} | {f('nees', lambda x: f'{x:.1f}')} | {r['nees']:.1f} | "
+                 f"{f('bad', lambda x: f'{x:.0f}')} | {f('vsbest', lambda x: f'{x:.2f}')} | "
+                 f"{_pct(r['valid'])} | {_pct(r['aligned'])} |")
+    L.append("")
+    return "\n".join(L)
+
+
+def consistency_main(argv: list[str]) -> int:
+    """``shipatt bench consistency``: the Monte Carlo above -> BENCHMARKS.md (consistency section)."""
+    import argparse
+    import json
+
+    from bench.common import command_line, machine_info, machine_markdown, write_section
+
+    ap = argparse.ArgumentParser(prog="shipatt bench consistency",
+                                 description="sigma honesty Monte Carlo -> BENCHMARKS.md (consistency section)")
+    ap.add_argument("--quick", action="store_true", help="a few minutes: 3 scenarios, 3 seeds, 90 s")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 20)")
+    ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
+    ap.add_argument("--converge", type=float, default=None, help="convergence window, s (default 60)")
+    ap.add_argument("--scenarios", default=None, help="comma-separated subset of scenarios")
+    ap.add_argument("--grades", default=None, help="comma-separated subset of IMU grades")
+    ap.add_argument("--configs", default=None, help=f"comma-separated configurations ({', '.join(CONFIGS)})")
+    ap.add_argument("--sensor-model", default=None, choices=("datasheet", "widened"))
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
+    ap.add_argument("-o", "--output", default="BENCHMARKS.md")
+    ap.add_argument("--results", default=None, help="JSON rows (default bench/results/consistency.json "
+                    "next to the output)")
+    args = ap.parse_args(argv)
+    spec = ConsistencySpec(jobs=max(1, args.jobs))
+    if args.quick:
+        spec.scenarios = ("ship-ss2", "ship-ss5", "ship-harbour")
+        spec.seeds, spec.duration_s, spec.converge_s = (1, 2, 3), 90.0, 30.0
+    for name, attr in (("scenarios", "scenarios"), ("grades", "grades"), ("configs", "configs")):
+        v = getattr(args, name)
+        if v:
+            setattr(spec, attr, tuple(x.strip() for x in v.split(",") if x.strip()))
+    bad = [c for c in spec.configs if c not in CONFIGS]
+    if bad:
+        ap.error(f"--configs: unknown {', '.join(bad)}; known: {', '.join(CONFIGS)}")
+    if args.seeds is not None:
+        if args.seeds < 1:
+            ap.error("--seeds must be at least 1")
+        spec.seeds = tuple(range(1, args.seeds + 1))
+    if args.duration is not None:
+        spec.duration_s = args.duration
+    if args.converge is not None:
+        spec.converge_s = args.converge
+    if args.sensor_model:
+        spec.sensor_model = args.sensor_model
+    if spec.converge_s >= spec.duration_s:
+        ap.error("--converge must be shorter than --duration")
+    try:
+        from tools.sim.scenarios import get_scenario
+        for s in spec.scenarios:
+            for g in spec.grades:
+                get_scenario(s).with_overrides(imu_grade=g, sensor_model=spec.sensor_model)
+    except ValueError as exc:
+        ap.error(str(exc))
+    info = machine_info()
+    n = len(spec.scenarios) * len(spec.grades) * len(spec.seeds)
+    print(f"bench consistency: {n} simulated runs x {len(spec.configs)} configurations, "
+          f"{spec.duration_s:.0f} s each, {spec.jobs} workers", flush=True)
+    results, wall = run_consistency(spec, progress=lambda i, k: print(f"  {i}/{k} runs done", flush=True))
+    rows = consistency_table(spec, results)
+    out = Path(args.output)
+    write_section(out, "consistency", consistency_markdown(spec, rows, wall, command_line(["consistency", *argv]),
+                                                          machine_markdown(info)))
+    res = Path(args.results) if args.results else out.parent / "bench" / "results" / "consistency.json"
+    res.parent.mkdir(parents=True, exist_ok=True)
+    res.write_text(json.dumps([{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                                for k, v in r.items()} for r in rows], indent=1) + "\n")
+    print(f"wrote {out} (consistency section), {res}; {wall:.0f} s")
+    return 0

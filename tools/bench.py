@@ -139,14 +139,18 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__.strip())
         print("\nusage: shipatt bench accuracy [--quick] [--seeds N] [--duration S] [--jobs N] [-o BENCHMARKS.md]\n"
-              "       shipatt bench speed [--quick] [--live-seconds S]")
+              "       shipatt bench speed [--quick] [--live-seconds S]\n"
+              "       shipatt bench consistency [--quick] [--seeds N] [--configs C,..] [--jobs N]")
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
     if cmd == "accuracy":
         return _accuracy(rest)
     if cmd == "speed":
         return _speed(rest)
-    print(f"shipatt bench: unknown benchmark {cmd!r} (accuracy | speed)", file=sys.stderr)
+    if cmd == "consistency":        # sigma honesty Monte Carlo (issue 13), bench/accuracy.py
+        from bench import accuracy as acc
+        return acc.consistency_main(rest)
+    print(f"shipatt bench: unknown benchmark {cmd!r} (accuracy | speed | consistency)", file=sys.stderr)
     return 2
 
 
