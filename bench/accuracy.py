@@ -449,7 +449,11 @@ DEFAULT = "default"
 # named configurations: overrides of the [alignment] section on top of the default configuration
 # (the tape-measured lever arm is always set); "default" = nothing else changed
 CONFIGS: dict[str, dict] = {DEFAULT: {}, **{f"preset:{p}": {"imu_grade": p} for p in PRESETS},
-                            "paper": {"filter": "paper"}}
+                            "paper": {"filter": "paper"},
+                            # issue 13 phase-1 prototype: honest sigma + integrity rules
+                            "integrity": {"integrity_monitor": True},
+                            "wide": {"imu_grade": "adaptive"},
+                            "wide+integrity": {"imu_grade": "adaptive", "integrity_monitor": True}}
 AXES = ("roll", "pitch", "heading")
 
 

@@ -55,7 +55,7 @@ from math import radians
 
 import numpy as np
 
-from . import kalman
+from . import adaptive_noise, consistency, kalman
 from . import measurements as meas
 from .error_model import ErrorModel, ModelParams, StateLayout
 from .strapdown import (Strapdown, euler2q, gravity, q2euler, qconj, qmul, qnlerp, qnormalize, qrot,
@@ -162,6 +162,7 @@ class AlignmentConfig:
     max_master_age_s: float = 0.5          # master older than this (vs the stern) is skipped
     max_extrapolation_s: float = 0.05      # master newer than the stern by up to this is ok
     history: int = 512                     # stern solution samples kept for interpolation
+    integrity_monitor: bool = False        # issue 13 hook: honest sigma (firmware_py/consistency.py)
 
     def __post_init__(self):
         def bad(name, why):
@@ -210,7 +211,9 @@ class AlignmentConfig:
     def from_firmware(cls, a, rates) -> "AlignmentConfig":
         """From :class:`firmware_py.config.AlignmentSection` and ``RatesSection``."""
         presets = {"adis16465": ImuNoise.adis16465, "adis16470": ImuNoise.adis16470,
-                   "consumer": ImuNoise.consumer}
+                   "consumer": ImuNoise.consumer,
+                   # issue 13 hook: grade-free prior (firmware_py/adaptive_noise.py)
+                   "adaptive": lambda: adaptive_noise.wide_prior(ImuNoise.adis16470(), ImuNoise.consumer())}
         return cls(filter=a.filter, h_variant=a.h_variant, rate_source=a.rate_source,
                    lever_arm=tuple(a.lever_arm_m), lever_arm_sigma=a.lever_arm_sigma_m,
                    mounting=tuple(a.mounting_rad), mounting_sigma=radians(a.mounting_sigma_deg),
@@ -225,7 +228,8 @@ class AlignmentConfig:
                    delay=a.delay_s, delay_sigma=a.delay_sigma_s,
                    flexure_sigma=radians(a.flexure_sigma_arcmin / 60.0),
                    # 2nd-order Markov: beta = 2.146 / correlation time
-                   flexure_beta=2.146 / a.flexure_tau_s)
+                   flexure_beta=2.146 / a.flexure_tau_s,
+                   integrity_monitor=a.integrity_monitor)
 
 
 @dataclass(slots=True)
@@ -321,6 +325,9 @@ class TransferAlignment:
         self._as = (0.0,) * 6            # accelerometer, the same order
         self._limits = None
         self._sigma_cache = None
+        # --- issue 13 hook (phase 1, off by default): innovation-consistency monitor
+        self.nis_monitor = consistency.NisMonitor() if cfg.integrity_monitor else None
+        self._p0_nabla = None
 
     # ------------------------------------------------------------------ start / priors
     def start(self, t_us: int, master: MasterMeasurement, lat: float, lon: float,
@@ -421,6 +428,10 @@ class TransferAlignment:
                                          r_ceiling=cfg.r_ceiling, gate_prob=cfg.gate_prob)
         else:
             self.kf = kalman.make_filter(cfg.filter, x0, P0, b=cfg.sage_husa_b, k0=cfg.sage_husa_k0)
+        if self.nis_monitor is not None:     # issue 13 hook
+            self.nis_monitor.reset()
+            self._p0_nabla = tuple(float(P0[i, i]) for i in range(self.layout.nabla.start,
+                                                                  self.layout.nabla.start + 2))
 
     # ------------------------------------------------------------------ IMU path (hot)
     def on_imu(self, t_us: int, gyro, accel) -> None:
@@ -519,7 +530,16 @@ class TransferAlignment:
         # uncertainty integrated over the gap
         t = max((self._t_imu - self._t_filter) * 1e-6, 0.0)
         grow = self.cfg.imu.gyro_arw ** 2 * t + eps2 * t * t
-        return tuple(math.sqrt(v + grow) for v in var)
+        sig = tuple(math.sqrt(v + grow) for v in var)
+        if self.nis_monitor is None:
+            return sig
+        # issue 13 hook: the sigma the unit reports, honest about what it cannot see
+        n0 = self.layout.nabla.start
+        pn = (float(self.kf.P[n0, n0]), float(self.kf.P[n0 + 1, n0 + 1]))
+        imu = self.cfg.imu   # consider magnitudes: the IMU model's own misalignment 1-sigmas
+        cv = consistency.consider_tilt_variance(pn, self._p0_nabla, imu.accel_misalign_sigma)
+        return consistency.honest_sigma(sig, self.nis_monitor.inflation(), cv,
+                                        imu.gyro_misalign_sigma ** 2)
 
     @staticmethod
     def _euler_jacobian(q) -> np.ndarray:
@@ -749,6 +769,8 @@ class TransferAlignment:
         R = np.diag([rv, rv, rv, sa * sa, sa * sa, sh * sh])
 
         info = self.kf.update(z, H, R)
+        if self.nis_monitor is not None:     # issue 13 hook
+            self.nis_monitor.update(info.nis)
 
         # ---- health, then feedback
         x, P = self.kf.x, self.kf.P

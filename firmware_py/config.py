@@ -61,7 +61,7 @@ class AlignmentSection:
     filter: str = "robust"              # robust | paper | kf
     h_variant: str = "full"             # full (lever-arm column in H) | paper (literal eq. 8)
     rate_source: str = "master"         # angular rate for the lever-arm term: master | stern
-    imu_grade: str = "adis16470"        # noise model preset: adis16465 | adis16470 | consumer
+    imu_grade: str = "adis16470"        # noise model preset: adis16465 | adis16470 | consumer | adaptive
     lever_arm_m: list[float] = field(default_factory=lambda: [0.0, -24.0, 0.0])   # master body RFU
     lever_arm_sigma_m: float = 1.0
     mounting_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])    # roll, pitch, heading
@@ -79,12 +79,15 @@ class AlignmentSection:
     delay_sigma_s: float = 0.02
     flexure_sigma_arcmin: float = 1.5             # dynamic hull flexure, per axis
     flexure_tau_s: float = 8.0                    # its correlation time
+    # issue 13, phase 1 prototype (off by default): windowed-NIS sigma inflation, consider terms
+    # for unmodelled misalignment, ALIGNED only while consistent (docs/consistency.md)
+    integrity_monitor: bool = False
 
     def validate(self, where: str) -> None:
         _choice(where, "filter", self.filter, ("robust", "paper", "kf"))
         _choice(where, "h_variant", self.h_variant, ("full", "paper"))
         _choice(where, "rate_source", self.rate_source, ("master", "stern"))
-        _choice(where, "imu_grade", self.imu_grade, ("adis16465", "adis16470", "consumer"))
+        _choice(where, "imu_grade", self.imu_grade, ("adis16465", "adis16470", "consumer", "adaptive"))
         _vector(where, "lever_arm_m", self.lever_arm_m, 200.0)
         _vector(where, "mounting_deg", self.mounting_deg, 45.0)
         _positive(where, "lever_arm_sigma_m", self.lever_arm_sigma_m)
@@ -114,6 +117,7 @@ class ThresholdsSection:
     max_future_s: float = 0.05                    # time of validity this far ahead of the clock: rejected
     coast_max_s: float = 600.0                    # beyond this in COASTING the attitude is flagged invalid
     max_attitude_sigma_deg: float = 2.0           # ATT_VALID is cleared above this 1-sigma
+    degraded_sigma_deg: float = 0.2               # integrity: DEGRADED above this 1-sigma (issue 13)
     max_extrapolation_s: float = 0.02             # outputs extrapolate at most this far past the newest IMU sample
 
     def validate(self, where: str) -> None:

@@ -32,6 +32,7 @@ from dataclasses import replace as dc_replace
 from . import calibration as calmod
 from .alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
 from .codec import Codec, Rejection
+from .integrity import IntegrityConfig, IntegrityMonitor, IntegrityState   # issue 13 hook
 from .config import FirmwareConfig
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
@@ -163,6 +164,8 @@ class Firmware:
         self._next_accuracy_us = 0
         self._next_diag_us = 0
         self._aligned_since: int | None = None
+        self._integrity: IntegrityMonitor | None = None    # issue 13 hook (integrity_monitor on)
+        self.integrity_state: IntegrityState | None = None
         self._coast_since: int | None = None
         self._mode_before_coast = Mode.FINE
         self._last_update_tov: int | None = None
@@ -527,6 +530,9 @@ class Firmware:
     def _check_aligned(self, now_us: int) -> None:
         if self.ta is None or self.mode not in (Mode.FINE, Mode.ALIGNED):
             return
+        if self.ta.nis_monitor is not None:     # issue 13 hook (phase 1, off by default)
+            self._check_integrity(now_us)
+            return
         good = self._sigma_good()
         if self.mode is Mode.FINE:
             if not good:
@@ -537,6 +543,23 @@ class Firmware:
                 self._set_mode(now_us, Mode.ALIGNED, "1-sigma below thresholds")
         elif not good:
             self._set_mode(now_us, Mode.FINE, "1-sigma above thresholds")
+
+    def _check_integrity(self, now_us: int) -> None:
+        """ALIGNED only while both channels are GOOD and the windowed NIS is consistent
+        (firmware_py/integrity.py); the per-channel state is kept in ``integrity_state``."""
+        mon = self.ta.nis_monitor
+        if self._integrity is None:
+            th = self.cfg.thresholds
+            self._integrity = IntegrityMonitor(IntegrityConfig(
+                degraded_sigma_deg=th.degraded_sigma_deg, invalid_sigma_deg=th.max_attitude_sigma_deg,
+                aligned_rp_sigma_deg=th.aligned_roll_pitch_sigma_deg,
+                aligned_heading_sigma_deg=th.aligned_heading_sigma_deg, hold_s=th.aligned_hold_s))
+        st = self._integrity.assess(now_us, self.ta.attitude_sigma(), mon.consistent(), mon.too_large())
+        self.integrity_state = st
+        if self.mode is Mode.FINE and st.aligned:
+            self._set_mode(now_us, Mode.ALIGNED, "1-sigma below thresholds and innovations consistent")
+        elif self.mode is Mode.ALIGNED and not st.aligned:
+            self._set_mode(now_us, Mode.FINE, "1-sigma above thresholds or innovations inconsistent")
 
     # ------------------------------------------------------------------ outputs
 

@@ -1,0 +1,80 @@
+"""Innovation-consistency monitor and honest sigma (firmware_py/consistency.py): each mechanism on
+synthetic inputs where the plain filter's sigma would be wrong."""
+import math
+
+import numpy as np
+import pytest
+
+from firmware_py.consistency import (NisMonitor, NisMonitorConfig, consider_tilt_variance,
+                                     honest_sigma)
+
+
+def _feed(mon, rng, scale, n):
+    for _ in range(n):
+        e = rng.standard_normal((2, 3)) * scale      # innovations in units of the predicted sigma
+        mon.update(tuple(float(v @ v) for v in e))
+
+
+def test_consistent_innovations_pass_and_leave_sigma_alone():
+    rng = np.random.default_rng(1)
+    mon = NisMonitor()
+    assert not mon.consistent()                     # no verdict before the window is full
+    hits = 0
+    for _ in range(200):
+        _feed(mon, rng, 1.0, 1)
+        hits += mon.full() and mon.consistent()
+    assert hits > 0.95 * (200 - mon.cfg.window)     # 99 % two-sided region
+    assert mon.inflation() < 1.3
+
+
+def test_innovations_three_times_too_large_are_caught_and_inflate_sigma():
+    # the failure it prevents: a filter whose model is wrong keeps reporting its small P
+    rng = np.random.default_rng(2)
+    mon = NisMonitor()
+    _feed(mon, rng, 3.0, 60)
+    assert not mon.consistent() and mon.too_large()
+    assert mon.inflation() == pytest.approx(3.0, rel=0.15)
+    # the inflation is bounded: a burst cannot make the sigma meaningless
+    _feed(mon, rng, 1e3, 60)
+    assert mon.inflation() == mon.cfg.max_inflation
+    # and it recovers once the innovations agree with the model again
+    _feed(mon, rng, 1.0, 60)
+    assert mon.consistent() and mon.inflation() < 1.3
+
+
+def test_too_small_innovations_are_inconsistent_but_do_not_shrink_sigma():
+    rng = np.random.default_rng(3)
+    mon = NisMonitor()
+    _feed(mon, rng, 0.3, 60)
+    assert not mon.consistent() and not mon.too_large()
+    assert mon.inflation() == 1.0
+
+
+def test_non_finite_nis_is_ignored_and_bad_config_is_refused():
+    mon = NisMonitor(NisMonitorConfig(window=2))
+    mon.update((float("nan"), 3.0))
+    assert math.isnan(mon.ratio(0)) and mon.ratio(1) == pytest.approx(1.0)
+    for bad in (dict(window=1), dict(prob=1.0), dict(max_inflation=0.5)):
+        with pytest.raises(ValueError):
+            NisMonitorConfig(**bad)
+
+
+def test_consider_term_stays_while_motion_leaves_the_bias_unobserved():
+    u = math.radians(0.3)
+    # calm water: the bias variance is still its prior -> the whole unmodelled error stays in tilt
+    assert consider_tilt_variance((1e-4, 1e-4), (1e-4, 1e-4), u) == pytest.approx(u * u)
+    # rich motion observed the bias down to 1 % of its prior -> 1 % of the unmodelled variance
+    assert consider_tilt_variance((1e-6, 1e-6), (1e-4, 1e-4), u) == pytest.approx(0.01 * u * u)
+    # the least observed horizontal axis decides
+    assert consider_tilt_variance((1e-6, 1e-4), (1e-4, 1e-4), u) == pytest.approx(u * u)
+
+
+def test_honest_sigma_calm_sea_consumer_case():
+    # issue 13's field case in numbers: the filter says 0.05 deg while 0.3 deg of misalignment is
+    # unmodelled; the reported sigma must cover it (3 sigma > 0.3 deg)
+    f = math.radians(0.05)
+    cv = consider_tilt_variance((1e-4, 1e-4), (1e-4, 1e-4), math.radians(0.3))
+    r, p, h = honest_sigma((f, f, f), 1.0, cv, math.radians(0.1) ** 2)
+    assert 3 * math.degrees(r) > 0.3 and 3 * math.degrees(p) > 0.3
+    assert math.degrees(h) == pytest.approx(math.hypot(0.05, 0.1), rel=1e-9)   # no tilt term
+    assert honest_sigma((f, f, f), 2.0, 0.0) == pytest.approx((2 * f, 2 * f, 2 * f))
