@@ -309,9 +309,10 @@ def _ship_consumer_calm() -> Scenario:
 def _ship_turns() -> Scenario:
     sc = _ship(4)
     sc.name = "ship-turns"
-    sc.description = "sea state 4, a +90 deg turn at 60 s, -90 at 200 s, +45 at 360 s, -45 at 480 s"
-    sc.ship.turns = [Pulse(60.0, 60.0, 90 * DEG), Pulse(200.0, 60.0, -90 * DEG),
-                     Pulse(360.0, 40.0, 45 * DEG), Pulse(480.0, 40.0, -45 * DEG)]
+    # the first turn early, so that short Monte Carlo runs (60-180 s) see it
+    sc.description = "sea state 4, a +90 deg turn at 20 s, -90 at 100 s, +45 at 300 s, -45 at 450 s"
+    sc.ship.turns = [Pulse(20.0, 40.0, 90 * DEG), Pulse(100.0, 40.0, -90 * DEG),
+                     Pulse(300.0, 40.0, 45 * DEG), Pulse(450.0, 40.0, -45 * DEG)]
     return sc
 
 
