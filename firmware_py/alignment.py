@@ -163,6 +163,8 @@ class AlignmentConfig:
     max_extrapolation_s: float = 0.05      # master newer than the stern by up to this is ok
     history: int = 512                     # stern solution samples kept for interpolation
     integrity_monitor: bool = False        # issue 13 hook: honest sigma (firmware_py/consistency.py)
+    adaptive_q: bool = False               # issue 13 hook: online Q scale (adaptive_noise.QScale);
+                                           # studies only: measured to hurt accuracy (docs/consistency.md)
 
     def __post_init__(self):
         def bad(name, why):
@@ -327,6 +329,7 @@ class TransferAlignment:
         self._sigma_cache = None
         # --- issue 13 hook (phase 1, off by default): innovation-consistency monitor
         self.nis_monitor = consistency.NisMonitor() if cfg.integrity_monitor else None
+        self.q_scale = adaptive_noise.QScale() if cfg.adaptive_q else None
         self._p0_nabla = None
 
     # ------------------------------------------------------------------ start / priors
@@ -428,6 +431,8 @@ class TransferAlignment:
                                          r_ceiling=cfg.r_ceiling, gate_prob=cfg.gate_prob)
         else:
             self.kf = kalman.make_filter(cfg.filter, x0, P0, b=cfg.sage_husa_b, k0=cfg.sage_husa_k0)
+        if self.q_scale is not None:         # issue 13 hook: a reset filter relearns Q
+            self.q_scale = adaptive_noise.QScale(self.q_scale.cfg)
         if self.nis_monitor is not None:     # issue 13 hook
             self.nis_monitor.reset()
             self._p0_nabla = tuple(float(P0[i, i]) for i in range(self.layout.nabla.start,
@@ -728,6 +733,8 @@ class TransferAlignment:
                          c_ns.T @ f_n if L.ascale is not None else None)
         nsub = max(1, int(math.ceil(dt / (2.0 * cfg.update_period_s))))
         phi, qd = self.model.discretize(F, dt / nsub)
+        if self.q_scale is not None:         # issue 13 hook: learned process-noise multiplier
+            qd = qd * self.q_scale.lam
         for _ in range(nsub):
             self.kf.predict(phi, qd)
         self._t_filter = t_eval
@@ -768,9 +775,14 @@ class TransferAlignment:
             rv = 1e8
         R = np.diag([rv, rv, rv, sa * sa, sa * sa, sh * sh])
 
+        if self.q_scale is not None:         # issue 13 hook: predicted parts, before the update
+            hph = float(np.einsum("ij,jk,ik->", H, self.kf.P, H))
+            hqh = float(np.einsum("ij,jk,ik->", H, qd, H)) * nsub
         info = self.kf.update(z, H, R)
         if self.nis_monitor is not None:     # issue 13 hook
             self.nis_monitor.update(info.nis)
+        if self.q_scale is not None:
+            self.q_scale.update(info.innovation, hph - hqh, hqh, float(np.sum(np.diag(R) * info.r_ratio)))
 
         # ---- health, then feedback
         x, P = self.kf.x, self.kf.P
