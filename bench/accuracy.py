@@ -9,7 +9,6 @@ by the receiver (:class:`tools.listen.Receiver`), so what is scored is what goes
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass, field
@@ -52,6 +51,7 @@ class MatrixSpec:
     duration_s: float = 180.0
     converge_s: float = 60.0
     jobs: int = field(default_factory=lambda: os.cpu_count() or 1)
+    scheduler: str | None = None      # a Dask scheduler address; None: a LocalCluster of `jobs` workers
 
 
 @dataclass
@@ -208,37 +208,15 @@ def run_job(args: tuple) -> list[RunResult]:
     return out
 
 
-def map_jobs(fn, jobs: list, workers: int, progress=None) -> list:
-    """``[fn(j) for j in jobs]`` on ``workers`` processes (results in completion order, each tagged
-    with its job index). The one place a process pool is used: swap the runner here."""
-    out: list = []
-    if workers <= 1:
-        for i, j in enumerate(jobs):
-            out.append((i, fn(j)))
-            if progress:
-                progress(i + 1, len(jobs))
-        return out
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with ctx.Pool(workers) as pool:
-        for n, res in enumerate(pool.imap_unordered(_indexed, [(fn, i, j) for i, j in enumerate(jobs)])):
-            out.append(res)
-            if progress:
-                progress(n + 1, len(jobs))
-    return out
-
-
-def _indexed(args):
-    fn, i, job = args
-    return i, fn(job)
-
-
 def run_matrix(spec: MatrixSpec, progress=None) -> tuple[list[RunResult], float]:
-    """Run every job on ``spec.jobs`` worker processes; returns (results, wall seconds)."""
+    """Run every job through :func:`tools.jobs.run_jobs` (``spec.jobs`` local workers or the cluster at
+    ``spec.scheduler``); returns (results, wall seconds)."""
     jobs = [(s, g, seed, spec.duration_s, spec.converge_s, spec.variants)
             for s in spec.scenarios for g in spec.grades for seed in spec.seeds]
+    from tools.jobs import run_jobs
     t0 = time.perf_counter()
     results: list[RunResult] = []
-    for _i, res in map_jobs(run_job, jobs, spec.jobs, progress):
+    for res in run_jobs(run_job, jobs, workers=spec.jobs, scheduler=spec.scheduler, progress=progress):
         results += res
     order = {(s, g, seed): i for i, (s, g, seed, *_r) in enumerate(jobs)}
     results.sort(key=lambda r: (order[(r.scenario, r.grade, r.seed)], r.variant))
@@ -591,8 +569,9 @@ def run_consistency(spec: ConsistencySpec, progress=None) -> tuple[list[Consiste
     jobs = [(s, g, seed, spec.duration_s, spec.converge_s, spec.configs, spec.sensor_model)
             for s in spec.scenarios for g in spec.grades for seed in spec.seeds]
     t0 = time.perf_counter()
-    done = map_jobs(run_consistency_job, jobs, spec.jobs, progress)
-    results = [r for _i, rs in sorted(done, key=lambda x: x[0]) for r in rs]
+    from tools.jobs import run_jobs
+    results = [r for rs in run_jobs(run_consistency_job, jobs, workers=spec.jobs, progress=progress)
+               for r in rs]
     return results, time.perf_counter() - t0
 
 
