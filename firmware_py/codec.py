@@ -25,8 +25,8 @@ from typing import Any, Callable, Iterable
 import cantools
 
 from . import e2e
-from .frames import (Diagnostics, ImuSample, MasterMode, MasterNav, MasterPosition, Mode, Reject,
-                     SternAccuracy, SternOutput, SternStatus)
+from .frames import (Diagnostics, ImuSample, Integrity, MasterMode, MasterNav, MasterPosition, Mode,
+                     Reject, SternAccuracy, SternOutput, SternStatus)
 
 _DEG = math.pi / 180.0
 
@@ -46,7 +46,8 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "IMU_ACCEL": ("ACC_X", "ACC_Y", "IMU_TEMP"),
     "IMU_TIME": ("ACC_Z", "IMU_TOV", "IMU_GYRO_SAT", "IMU_ACC_SAT", "IMU_FAULT", "IMU_SAMPLE_CNT"),
     "STERN_ATTITUDE": ("ROLL", "PITCH", "HEADING", "ATT_VALID"),
-    "STERN_TIME": ("STERN_TOV", "MODE") + tuple(f"STATUS_{f.name}" for f in SternStatus),
+    "STERN_TIME": ("STERN_TOV", "MODE") + tuple(f"STATUS_{f.name}" for f in SternStatus)
+                  + ("RP_INTEGRITY", "HEADING_INTEGRITY"),
     "STERN_RATE": ("RATE_X", "RATE_Y", "RATE_Z"),
     "STERN_ACCURACY": ("ROLL_SIGMA", "PITCH_SIGMA", "HEADING_SIGMA"),
     "MASTER_TIME": ("MASTER_TOV", "MASTER_MODE", "ATT_VALID", "VEL_VALID", "RATE_VALID", "POS_VALID"),
@@ -89,6 +90,7 @@ ERRORS_B = (Reject.INCOMPLETE, Reject.STALE, Reject.TIME)
 _CRC_TABLE = e2e.CRC8_H2F_TABLE
 _MODES = tuple(Mode)
 _MASTER_MODES = tuple(MasterMode)
+_INTEGRITY = tuple(Integrity)
 _STATUS_SHIFTS = tuple(range(len(SternStatus)))     # STATUS_* signal i is SternStatus bit i
 _STATUS_BITS: dict[int, tuple[int, ...]] = {}        # status word -> its STATUS_* signal values
 
@@ -430,7 +432,7 @@ class Codec:
             bits = _STATUS_BITS[st] = tuple((st >> i) & 1 for i in _STATUS_SHIFTS)
         return self._frames("STERN_OUTPUT", (
             (o.roll, o.pitch, o.heading, o.att_valid),
-            (o.tov_us, o.mode) + bits,
+            (o.tov_us, o.mode) + bits + (o.rp_integrity, o.heading_integrity),
             o.rate_body))
 
     def encode_accuracy(self, a: SternAccuracy) -> list[tuple[int, bytes]]:
@@ -560,11 +562,11 @@ class Codec:
         roll, pitch, heading, valid = p[0]
         t = p[1]
         status = 0
-        for i, bit in enumerate(t[2:]):
+        for i, bit in enumerate(t[2:-2]):
             if bit:
                 status |= 1 << i
         return SternOutput(self._unwrap(t[0], self._bits_stern), roll, pitch, heading, p[2],
-                           _MODES[t[1]], SternStatus(status), valid)
+                           _MODES[t[1]], SternStatus(status), valid, _INTEGRITY[t[-2]], _INTEGRITY[t[-1]])
 
     def _build_accuracy(self, p: list) -> SternAccuracy:
         return SternAccuracy(*p[0])

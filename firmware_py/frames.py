@@ -45,7 +45,18 @@ class SternStatus(IntFlag):
     IMU_SATURATED = 1 << 8      # the IMU reported gyro or accel saturation recently
     UPDATE_REJECTED = 1 << 9    # a filter measurement update was rejected by the innovation gate recently
     TIME_INVALID = 1 << 10      # the shared time base is not (or no longer) trusted
-    # bits 11..15 reserved, sent as 0
+    INCONSISTENT = 1 << 11      # v1.1: windowed NIS outside its bounds (sigma widened, ALIGNED clear)
+    # bits 12..15 of the status field carry RP_INTEGRITY and HEADING_INTEGRITY (v1.1)
+
+
+class Integrity(IntEnum):
+    """Per-channel integrity on the wire (STERN_TIME.RP_INTEGRITY / HEADING_INTEGRITY, v1.1).
+    0 is what a v1.0 unit sends (the bits were reserved), so a v1.1 receiver never reads GOOD from
+    a unit that does not report it."""
+    NOT_REPORTED = 0
+    GOOD = 1            # sigma within the degraded limit and the filter consistent
+    DEGRADED = 2        # usable with the reported sigma: sigma above the degraded limit, or inconsistent
+    INVALID = 3         # sigma above the validity limit or not finite: do not use
 
 
 class Reject(IntEnum):
@@ -112,6 +123,8 @@ class SternOutput:
     mode: Mode
     status: SternStatus
     att_valid: bool
+    rp_integrity: Integrity = Integrity.NOT_REPORTED        # v1.1 (0 from a v1.0 unit)
+    heading_integrity: Integrity = Integrity.NOT_REPORTED
 
 
 @dataclass(slots=True)

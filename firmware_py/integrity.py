@@ -15,19 +15,16 @@ ALIGNED (mode and status bit) needs both channels GOOD and the NIS window consis
 ``hold_s``; it drops at once when either condition fails. ``att_valid`` (the v1.0 flag old
 receivers read) is "neither channel INVALID", so an old receiver never sees a valid flag on an
 output the unit itself knows to be invalid; v1.1 receivers read the per-channel states
-(docs/consistency.md, proposed bit layout).
+(STERN_TIME.RP_INTEGRITY / HEADING_INTEGRITY, docs/protocol.md).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 
+from .frames import Integrity
 
-class Channel(IntEnum):
-    GOOD = 0
-    DEGRADED = 1
-    INVALID = 2
+Channel = Integrity     # a channel's state is what goes on the wire (v1.1 RP_/HEADING_INTEGRITY)
 
 
 @dataclass(frozen=True)

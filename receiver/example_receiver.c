@@ -2,7 +2,7 @@
  * Example receiver: reads a candump -L log on stdin ("(1700000000.123456) can0 0C0#0011..."),
  * prints one line per decoded set and per rejected frame:
  *
- *   ATT n=12 ctr=3 tov_us=... roll=... pitch=... heading=... rate=x,y,z mode=3 status=0x0007 valid=1 usable=1
+ *   ATT n=12 ctr=3 tov_us=... roll=... pitch=... heading=... rate=x,y,z mode=3 status=0x0007 rp=1 hdg=1 valid=1 usable=1
  *   ACC n=40 roll_sigma=... pitch_sigma=... heading_sigma=...
  *   DIAG n=200 ctr=5
  *   REJ n=17 id=0x0C0 reason=CRC
@@ -88,9 +88,10 @@ int main(void)
             struct shipatt_attitude a;
             shipatt_decode_attitude(&rx, t_us, &a);
             printf("ATT n=%ld ctr=%u tov_us=%" PRId64 " roll=%.6f pitch=%.6f heading=%.6f "
-                   "rate=%.6f,%.6f,%.6f mode=%u status=0x%04X valid=%d usable=%d\n",
+                   "rate=%.6f,%.6f,%.6f mode=%u status=0x%04X rp=%u hdg=%u valid=%d usable=%d\n",
                    n, a.counter, a.tov_us, a.roll_deg, a.pitch_deg, a.heading_deg,
                    a.rate_dps[0], a.rate_dps[1], a.rate_dps[2], a.mode, a.status,
+                   a.rp_integrity, a.heading_integrity,
                    a.att_valid ? 1 : 0, shipatt_attitude_usable(&a) ? 1 : 0);
         } else if (r == SHIPATT_SET_COMPLETE && rx.done_set == (int)SHIPATT_SET_STERN_ACCURACY) {
             struct shipatt_accuracy acc;

@@ -147,6 +147,8 @@ void shipatt_decode_attitude(const struct shipatt_rx *rx, int64_t ref_us, struct
     out->tov_us = shipatt_unwrap(tim.stern_tov, 32u, ref_us);
     out->mode = tim.mode;
     out->status = shipatt_stern_status(&tim);
+    out->rp_integrity = tim.rp_integrity;
+    out->heading_integrity = tim.heading_integrity;
     out->rate_dps[0] = shipatt_v1_stern_rate_rate_x_decode(rate.rate_x);
     out->rate_dps[1] = shipatt_v1_stern_rate_rate_y_decode(rate.rate_y);
     out->rate_dps[2] = shipatt_v1_stern_rate_rate_z_decode(rate.rate_z);
@@ -166,8 +168,14 @@ void shipatt_decode_accuracy(const struct shipatt_rx *rx, struct shipatt_accurac
 bool shipatt_attitude_usable(const struct shipatt_attitude *a)
 {
     /* The unit sets ATT_VALID only when its own checks pass; a receiver also refuses a set
-     * that says FAULT or a mode without a solution. New status bits (protocol v1.1) go here. */
+     * that says FAULT or a mode without a solution, and (protocol v1.1) a channel the unit
+     * reports INVALID. 0 = not reported (a v1.0 unit): ATT_VALID decides alone. DEGRADED is
+     * usable with the reported sigma (STERN_ACCURACY); a receiver that needs GOOD tests it. */
     if (!a->att_valid || (a->status & SHIPATT_STATUS_FAULT) != 0u) {
+        return false;
+    }
+    if (a->rp_integrity == SHIPATT_V1_STERN_TIME_RP_INTEGRITY_INVALID_CHOICE
+        || a->heading_integrity == SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_INVALID_CHOICE) {
         return false;
     }
     switch (a->mode) {

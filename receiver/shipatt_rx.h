@@ -52,6 +52,8 @@ struct shipatt_attitude {
     uint8_t mode;               /* SHIPATT_V1_STERN_TIME_MODE_*_CHOICE */
     uint16_t status;            /* SHIPATT_STATUS_* */
     bool att_valid;             /* STERN_ATTITUDE.ATT_VALID */
+    uint8_t rp_integrity;       /* v1.1 STERN_TIME.RP_INTEGRITY: 0 not reported (v1.0 unit), 1 GOOD, 2 DEGRADED, 3 INVALID */
+    uint8_t heading_integrity;  /* v1.1 STERN_TIME.HEADING_INTEGRITY, as rp_integrity */
     uint8_t counter;
 };
 

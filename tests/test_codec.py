@@ -7,8 +7,8 @@ import pytest
 from firmware_py import e2e
 from firmware_py.codec import (E2E_SIGNALS, INBOUND_SETS, OUTBOUND_SETS, SCHEMA, SETS, Codec, Rejection,
                                load_database)
-from firmware_py.frames import (Diagnostics, ImuSample, MasterMode, MasterNav, MasterPosition, Mode, Reject,
-                                SternAccuracy, SternOutput, SternStatus)
+from firmware_py.frames import (Diagnostics, ImuSample, Integrity, MasterMode, MasterNav, MasterPosition, Mode,
+                                Reject, SternAccuracy, SternOutput, SternStatus)
 
 DEG = math.pi / 180.0
 PAYLOAD_MASK = (1 << 64) - 1
@@ -206,9 +206,10 @@ def test_stern_output_accuracy_round_trip(codec):
         status = SternStatus(rng.getrandbits(len(SternStatus)))
         o = SternOutput(5_000_000 + 10_000 * k, rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi / 2, math.pi / 2),
                         rng.uniform(0, 2 * math.pi - 1e-6), tuple(rng.uniform(-2, 2) for _ in range(3)),
-                        Mode(k % 6), status, bool(k & 1))
+                        Mode(k % 6), status, bool(k & 1), Integrity(k % 4), Integrity((k // 4) % 4))
         got = one(codec, codec.encode_output(o))
         assert got.tov_us == o.tov_us and got.mode is o.mode and got.status == status
+        assert got.rp_integrity is o.rp_integrity and got.heading_integrity is o.heading_integrity
         assert got.att_valid == o.att_valid
         assert close((got.roll, got.pitch, got.heading), (o.roll, o.pitch, o.heading), 0.005 * DEG)
         assert close(got.rate_body, o.rate_body, 0.005 * DEG)
@@ -385,3 +386,32 @@ def test_e2e_signals_are_not_data(codec):
     for name in SCHEMA:
         assert not set(SCHEMA[name]) & set(E2E_SIGNALS)
         assert set(SCHEMA[name]) | set(E2E_SIGNALS) == {s.name for s in codec.messages[name].signals}
+
+
+V11_SIGNALS = ("STATUS_INCONSISTENT", "RP_INTEGRITY", "HEADING_INTEGRITY")
+
+
+def test_protocol_v1_1_and_v1_0_read_each_other(tmp_path):
+    """v1.1 bits were reserved (0) in v1.0: a v1.0 frame reads as "not reported" in v1.1, and the
+    v1.0 DBC (the three signals removed) decodes a v1.1 frame to the same v1.0 signals."""
+    from dbc import path as dbc_path
+    text = open(dbc_path()).read()
+    v10 = tmp_path / "shipatt_v1_0.dbc"
+    v10.write_text("\n".join(l for l in text.splitlines() if not any(n in l for n in V11_SIGNALS)) + "\n")
+    db10 = load_database(str(v10))
+    codec = Codec.from_file()
+    o = SternOutput(1_000_000, 0.1, 0.0, 1.0, (0.0,) * 3, Mode.FINE, SternStatus.IMU_OK | SternStatus.INCONSISTENT,
+                    True, Integrity.DEGRADED, Integrity.INVALID)
+    frames = dict(codec.encode_output(o))
+    tid = codec.ids["STERN_TIME"]
+    old = db10.get_message_by_name("STERN_TIME").decode(frames[tid], decode_choices=False)
+    new = codec.decode_signals(tid, frames[tid])
+    assert all(old[k] == new[k] for k in old) and set(new) - set(old) == set(V11_SIGNALS)
+    assert (new["STATUS_INCONSISTENT"], new["RP_INTEGRITY"], new["HEADING_INTEGRITY"]) == (1, 2, 3)
+    # a v1.0 unit: the same frame with the reserved bits 59..63 zero, through the v1.1 codec
+    raw = int.from_bytes(frames[tid], "little") & ~(0x1F << 59)
+    frame10 = e2e.apply(raw.to_bytes(8, "little"), codec.data_id_base["STERN_TIME"], frames[tid][1] & 0x0F)
+    rx = Codec.from_file()
+    got = one(rx, [(c, frame10 if c == tid else d) for c, d in frames.items()])
+    assert got.rp_integrity is Integrity.NOT_REPORTED and got.heading_integrity is Integrity.NOT_REPORTED
+    assert got.status == SternStatus.IMU_OK and got.att_valid

@@ -96,7 +96,8 @@ def python_records(path):
             recs[n] = ("REJ", f"0x{r.can_id:03X}", r.reason.name)
         elif isinstance(r, SternOutput):
             recs[n] = ("ATT", r.tov_us, r.roll * DEG, r.pitch * DEG, r.heading * DEG,
-                       *(x * DEG for x in r.rate_body), int(r.mode), int(r.status), int(r.att_valid))
+                       *(x * DEG for x in r.rate_body), int(r.mode), int(r.status), int(r.rp_integrity),
+                       int(r.heading_integrity), int(r.att_valid))
         elif isinstance(r, SternAccuracy):
             recs[n] = ("ACC", r.roll_sigma * DEG, r.pitch_sigma * DEG, r.heading_sigma * DEG)
         elif isinstance(r, Diagnostics):
@@ -118,7 +119,7 @@ def c_records(binary, path):
         elif kind == "ATT":
             recs[n] = ("ATT", int(kv["tov_us"]), float(kv["roll"]), float(kv["pitch"]), float(kv["heading"]),
                        *(float(x) for x in kv["rate"].split(",")), int(kv["mode"]), int(kv["status"], 16),
-                       int(kv["valid"]))
+                       int(kv["rp"]), int(kv["hdg"]), int(kv["valid"]))
             usable[n] = int(kv["usable"])
         elif kind == "ACC":
             recs[n] = ("ACC", float(kv["roll_sigma"]), float(kv["pitch_sigma"]), float(kv["heading_sigma"]))
@@ -181,3 +182,27 @@ def test_generated_files_are_what_generate_py_makes(tmp_path):
     for name in committed:
         assert (tmp_path / name).read_bytes() == (KIT / "generated" / name).read_bytes(), \
             f"receiver/generated/{name} is stale: run `make -C receiver generate` and commit"
+
+
+def test_c_receiver_validity_follows_the_reported_channel_integrity(receiver_binary, tmp_path):
+    """v1.1: a channel reported INVALID makes the attitude unusable even with ATT_VALID set;
+    DEGRADED stays usable (with its sigma); 0 (a v1.0 unit) leaves ATT_VALID to decide."""
+    from firmware_py.frames import Integrity, Mode, SternStatus
+    codec = Codec.from_file()
+    cases = [(Integrity.NOT_REPORTED, Integrity.NOT_REPORTED, 1), (Integrity.GOOD, Integrity.GOOD, 1),
+             (Integrity.GOOD, Integrity.DEGRADED, 1), (Integrity.INVALID, Integrity.GOOD, 0),
+             (Integrity.GOOD, Integrity.INVALID, 0)]
+    lines = []
+    for k, (rp, hdg, _) in enumerate(cases):
+        o = SternOutput(tov_us=5_000_000_000 + 10_000 * k, roll=0.1, pitch=-0.05, heading=6.2,
+                        rate_body=(0.0,) * 3, mode=Mode.FINE, status=SternStatus.INCONSISTENT,
+                        att_valid=True, rp_integrity=rp, heading_integrity=hdg)
+        lines += [f"({5000 + 0.01 * k:.6f}) can0 {cid:03X}#{d.hex().upper()}" for cid, d in codec.encode_output(o)]
+    log = tmp_path / "v11.log"
+    log.write_text("\n".join(lines) + "\n")
+    c, usable, _ = c_records(receiver_binary, log)
+    py = python_records(log)
+    assert sorted(c) == sorted(py) and all(c[n][8:] == py[n][8:] for n in c)    # mode .. valid
+    got = [(c[n][10], c[n][11], usable[n]) for n in sorted(c)]
+    assert got == [(int(rp), int(hdg), u) for rp, hdg, u in cases]
+    assert all(c[n][9] & int(SternStatus.INCONSISTENT) for n in c)

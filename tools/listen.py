@@ -55,7 +55,8 @@ def format_output(o: SternOutput) -> str:
     rate = " ".join(f"{v * DEG:+8.3f}" for v in o.rate_body)
     return (f"tov={o.tov_us / 1e6:.6f} roll={o.roll * DEG:+9.4f} pitch={o.pitch * DEG:+9.4f} "
             f"heading={o.heading * DEG:9.4f} deg rate=[{rate}] deg/s mode={o.mode.name} "
-            f"valid={int(o.att_valid)} status={o.status!s}")
+            f"valid={int(o.att_valid)} status={o.status!s} "
+            f"integrity rp={o.rp_integrity.name} heading={o.heading_integrity.name}")
 
 
 def main(argv: list[str] | None = None) -> int:

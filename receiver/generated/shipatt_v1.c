@@ -293,6 +293,9 @@ int shipatt_v1_stern_time_unpack(
     dst_p->status_imu_saturated = unpack_right_shift_u8(src_p[7], 0u, 0x01u);
     dst_p->status_update_rejected = unpack_right_shift_u8(src_p[7], 1u, 0x02u);
     dst_p->status_time_invalid = unpack_right_shift_u8(src_p[7], 2u, 0x04u);
+    dst_p->status_inconsistent = unpack_right_shift_u8(src_p[7], 3u, 0x08u);
+    dst_p->rp_integrity = unpack_right_shift_u8(src_p[7], 4u, 0x30u);
+    dst_p->heading_integrity = unpack_right_shift_u8(src_p[7], 6u, 0xc0u);
 
     return (0);
 }
@@ -533,6 +536,51 @@ bool shipatt_v1_stern_time_status_time_invalid_is_in_range(uint8_t value)
 bool shipatt_v1_stern_time_status_time_invalid_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 1.0));
+}
+
+double shipatt_v1_stern_time_status_inconsistent_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_stern_time_status_inconsistent_is_in_range(uint8_t value)
+{
+    return (value <= 1u);
+}
+
+bool shipatt_v1_stern_time_status_inconsistent_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 1.0));
+}
+
+double shipatt_v1_stern_time_rp_integrity_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_stern_time_rp_integrity_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool shipatt_v1_stern_time_rp_integrity_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 3.0));
+}
+
+double shipatt_v1_stern_time_heading_integrity_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_stern_time_heading_integrity_is_in_range(uint8_t value)
+{
+    return (value <= 3u);
+}
+
+bool shipatt_v1_stern_time_heading_integrity_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 3.0));
 }
 
 int shipatt_v1_stern_rate_unpack(

@@ -144,6 +144,19 @@ extern "C" {
 #define SHIPATT_V1_STERN_TIME_STATUS_TIME_INVALID_CLEAR_CHOICE (0u)
 #define SHIPATT_V1_STERN_TIME_STATUS_TIME_INVALID_SET_CHOICE (1u)
 
+#define SHIPATT_V1_STERN_TIME_STATUS_INCONSISTENT_CLEAR_CHOICE (0u)
+#define SHIPATT_V1_STERN_TIME_STATUS_INCONSISTENT_SET_CHOICE (1u)
+
+#define SHIPATT_V1_STERN_TIME_RP_INTEGRITY_NOT_REPORTED_CHOICE (0u)
+#define SHIPATT_V1_STERN_TIME_RP_INTEGRITY_GOOD_CHOICE (1u)
+#define SHIPATT_V1_STERN_TIME_RP_INTEGRITY_DEGRADED_CHOICE (2u)
+#define SHIPATT_V1_STERN_TIME_RP_INTEGRITY_INVALID_CHOICE (3u)
+
+#define SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_NOT_REPORTED_CHOICE (0u)
+#define SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_GOOD_CHOICE (1u)
+#define SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_DEGRADED_CHOICE (2u)
+#define SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_INVALID_CHOICE (3u)
+
 /* Frame Names. */
 #define SHIPATT_V1_STERN_ATTITUDE_NAME "STERN_ATTITUDE"
 #define SHIPATT_V1_STERN_TIME_NAME "STERN_TIME"
@@ -180,6 +193,9 @@ extern "C" {
 #define SHIPATT_V1_STERN_TIME_STATUS_IMU_SATURATED_NAME "STATUS_IMU_SATURATED"
 #define SHIPATT_V1_STERN_TIME_STATUS_UPDATE_REJECTED_NAME "STATUS_UPDATE_REJECTED"
 #define SHIPATT_V1_STERN_TIME_STATUS_TIME_INVALID_NAME "STATUS_TIME_INVALID"
+#define SHIPATT_V1_STERN_TIME_STATUS_INCONSISTENT_NAME "STATUS_INCONSISTENT"
+#define SHIPATT_V1_STERN_TIME_RP_INTEGRITY_NAME "RP_INTEGRITY"
+#define SHIPATT_V1_STERN_TIME_HEADING_INTEGRITY_NAME "HEADING_INTEGRITY"
 #define SHIPATT_V1_STERN_RATE_E2_E_CRC_NAME "E2E_CRC"
 #define SHIPATT_V1_STERN_RATE_E2_E_COUNTER_NAME "E2E_COUNTER"
 #define SHIPATT_V1_STERN_RATE_RATE_X_NAME "RATE_X"
@@ -304,7 +320,7 @@ struct shipatt_v1_stern_attitude_t {
 /**
  * Signals in message STERN_TIME.
  *
- * Time of validity, mode and status of the output set. Frame 2 of 3 of the output set. STATUS_* are bits 0..10 of a 16-bit status field (bits 11..15 reserved, 0). Default cycle 10 ms (configurable).
+ * Time of validity, mode, status and integrity of the output set. Frame 2 of 3 of the output set. STATUS_* are bits 0..11 of a 16-bit status field; bits 12..15 of that field carry RP_INTEGRITY and HEADING_INTEGRITY (protocol v1.1; a v1.0 unit sends them as 0 = not reported). Default cycle 10 ms (configurable).
  *
  * All signal values are as on the CAN bus.
  */
@@ -443,6 +459,33 @@ struct shipatt_v1_stern_time_t {
      * Offset: 0
      */
     uint8_t status_time_invalid;
+
+    /**
+     * Status bit 11 (v1.1): The windowed NIS (normalized innovation squared) of the filter is outside its two-sided 99 % chi-square bounds: the filter's model disagrees with the measurements; the reported sigma is already widened, STATUS_ALIGNED is clear. 0 from a v1.0 unit.
+     *
+     * Range: 0..1 (0..1 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t status_inconsistent;
+
+    /**
+     * Roll/pitch channel integrity (v1.1): 1 GOOD (sigma within the degraded limit, default 0.2 deg, and the filter consistent), 2 DEGRADED (sigma above the degraded limit or the filter inconsistent: usable with the reported sigma), 3 INVALID (sigma above the validity limit or not finite: do not use). 0 = not reported (v1.0 unit): use ATT_VALID and STERN_ACCURACY.
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t rp_integrity;
+
+    /**
+     * Heading channel integrity (v1.1), as RP_INTEGRITY.
+     *
+     * Range: 0..3 (0..3 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t heading_integrity;
 };
 
 /**
@@ -1744,6 +1787,99 @@ bool shipatt_v1_stern_time_status_time_invalid_is_in_range(uint8_t value);
  * @return true if in range, false otherwise.
  */
 bool shipatt_v1_stern_time_status_time_invalid_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_stern_time_status_inconsistent_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_status_inconsistent_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_status_inconsistent_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_stern_time_rp_integrity_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_rp_integrity_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_rp_integrity_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_stern_time_heading_integrity_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_heading_integrity_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_stern_time_heading_integrity_is_in_phys_range(double value);
 
 /**
  * Unpack message STERN_RATE.

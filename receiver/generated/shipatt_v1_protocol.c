@@ -37,7 +37,10 @@ static bool in_range_stern_time(const uint8_t *data)
         && shipatt_v1_stern_time_status_warm_start_is_in_range(m.status_warm_start)
         && shipatt_v1_stern_time_status_imu_saturated_is_in_range(m.status_imu_saturated)
         && shipatt_v1_stern_time_status_update_rejected_is_in_range(m.status_update_rejected)
-        && shipatt_v1_stern_time_status_time_invalid_is_in_range(m.status_time_invalid);
+        && shipatt_v1_stern_time_status_time_invalid_is_in_range(m.status_time_invalid)
+        && shipatt_v1_stern_time_status_inconsistent_is_in_range(m.status_inconsistent)
+        && shipatt_v1_stern_time_rp_integrity_is_in_range(m.rp_integrity)
+        && shipatt_v1_stern_time_heading_integrity_is_in_range(m.heading_integrity);
 }
 
 static bool in_range_stern_rate(const uint8_t *data)
@@ -211,6 +214,7 @@ uint16_t shipatt_stern_status(const struct shipatt_v1_stern_time_t *m)
     s |= m->status_imu_saturated ? SHIPATT_STATUS_IMU_SATURATED : 0u;
     s |= m->status_update_rejected ? SHIPATT_STATUS_UPDATE_REJECTED : 0u;
     s |= m->status_time_invalid ? SHIPATT_STATUS_TIME_INVALID : 0u;
+    s |= m->status_inconsistent ? SHIPATT_STATUS_INCONSISTENT : 0u;
 
     return s;
 }

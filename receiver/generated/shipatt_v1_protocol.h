@@ -37,6 +37,7 @@ extern const char *const shipatt_set_name[SHIPATT_N_SETS];
 #define SHIPATT_STATUS_IMU_SATURATED (1u << 8u)
 #define SHIPATT_STATUS_UPDATE_REJECTED (1u << 9u)
 #define SHIPATT_STATUS_TIME_INVALID (1u << 10u)
+#define SHIPATT_STATUS_INCONSISTENT (1u << 11u)
 
 struct shipatt_v1_stern_time_t;
 /* STATUS_* signals of a decoded STERN_TIME as one word (SHIPATT_STATUS_* bits) */
