@@ -108,13 +108,11 @@ def score_firmware(run, frames, cfg, converge_s: float):
     fw = Firmware(cfg, Codec.from_file())
     rx = Receiver(Codec.from_file())
     sigmas: list = []
-    nan3 = (math.nan,) * 3
-
     def sink(t_us, cid, data):
         r = rx.on_frame(t_us, cid, data)
         if isinstance(r, SternOutput):
             # the filter's own sigma at the moment this output was produced (full precision)
-            sigmas.append(fw.ta.attitude_sigma() if fw.ta is not None else nan3)
+            sigmas.append(fw.attitude_sigma())     # the sigma the unit reports
 
     replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
     outs = [o for _, o in rx.outputs]
@@ -425,13 +423,13 @@ CONSISTENCY_SCENARIOS = ("ship-ss2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-s
 PRESETS = ("adis16465", "adis16470", "consumer")        # imu_grade presets of the firmware
 DEFAULT = "default"
 # named configurations: overrides of the [alignment] section on top of the default configuration
-# (the tape-measured lever arm is always set); "default" = nothing else changed
+# (the tape-measured lever arm is always set); "default" = nothing else changed (since issue 13:
+# imu_grade "adaptive" = grade identified from the samples, honest sigma and integrity on)
 CONFIGS: dict[str, dict] = {DEFAULT: {}, **{f"preset:{p}": {"imu_grade": p} for p in PRESETS},
                             "paper": {"filter": "paper"},
-                            # issue 13 phase-1 prototype: honest sigma + integrity rules
-                            "integrity": {"integrity_monitor": True},
-                            "wide": {"imu_grade": "adaptive"},
-                            "wide+integrity": {"imu_grade": "adaptive", "integrity_monitor": True}}
+                            "wide": {"imu_grade": "wide"},          # the grade-free prior
+                            # the configuration before issue 13 (v1.0 rules, ADIS16470 preset)
+                            "v1.0": {"imu_grade": "adis16470", "integrity_monitor": False}}
 AXES = ("roll", "pitch", "heading")
 
 
@@ -550,11 +548,9 @@ def _replay_outputs(run, frames, cfg):
     fw = Firmware(cfg, Codec.from_file())
     rx = Receiver(Codec.from_file())
     sigmas: list = []
-    nan3 = (math.nan,) * 3
-
     def sink(t_us, cid, data):
         if isinstance(rx.on_frame(t_us, cid, data), SternOutput):
-            sigmas.append(fw.ta.attitude_sigma() if fw.ta is not None else nan3)
+            sigmas.append(fw.attitude_sigma())     # the sigma the unit reports
 
     replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
     outs = [o for _, o in rx.outputs]
@@ -662,8 +658,8 @@ def consistency_main(argv: list[str]) -> int:
     ap.add_argument("--sensor-model", default=None, choices=("datasheet", "widened"))
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: cores)")
     ap.add_argument("-o", "--output", default="BENCHMARKS.md")
-    ap.add_argument("--results", default=None, help="JSON rows (default bench/results/consistency.json "
-                    "next to the output)")
+    ap.add_argument("--results", default=None, help="JSON rows (default: bench/results/consistency.json for "
+                    "BENCHMARKS.md, else the output's name with .json)")
     args = ap.parse_args(argv)
     spec = ConsistencySpec(jobs=max(1, args.jobs))
     if args.quick:
@@ -704,7 +700,12 @@ def consistency_main(argv: list[str]) -> int:
     out = Path(args.output)
     write_section(out, "consistency", consistency_markdown(spec, rows, wall, command_line(["consistency", *argv]),
                                                           machine_markdown(info)))
-    res = Path(args.results) if args.results else out.parent / "bench" / "results" / "consistency.json"
+    if args.results:
+        res = Path(args.results)
+    elif out.name == "BENCHMARKS.md":
+        res = out.parent / "bench" / "results" / "consistency.json"
+    else:                               # a report elsewhere keeps its rows next to it
+        res = out.with_suffix(".json")
     res.parent.mkdir(parents=True, exist_ok=True)
     res.write_text(json.dumps([{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                                 for k, v in r.items()} for r in rows], indent=1) + "\n")

@@ -16,6 +16,13 @@ from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, get_type_hints
 
 from . import n2k, nmea0183
+# choice lists and shared bounds: defined once by the modules that implement them
+from .alignment_config import DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES
+from .imu_model import DEFAULT_IMU_GRADE, IMU_GRADE_CHOICES
+from .kalman import FILTERS
+from .measurements import H_VARIANTS
+
+BUS_INTERFACES = ("socketcan", "virtual", "udp_multicast")   # drivers/bus.py implements these
 
 
 class ConfigError(ValueError):
@@ -29,7 +36,7 @@ class BusSection:
     bitrate: int = 500000
 
     def validate(self, where: str) -> None:
-        _choice(where, "interface", self.interface, ("socketcan", "virtual", "udp_multicast"))
+        _choice(where, "interface", self.interface, BUS_INTERFACES)
         _positive(where, "bitrate", self.bitrate)
         if not self.channel:
             raise ConfigError(f"{where}.channel: must not be empty")
@@ -63,7 +70,7 @@ class AlignmentSection:
     filter: str = "robust"              # robust | paper | kf
     h_variant: str = "full"             # full (lever-arm column in H) | paper (literal eq. 8)
     rate_source: str = "master"         # angular rate for the lever-arm term: master | stern
-    imu_grade: str = "adis16470"        # noise model preset: adis16465 | adis16470 | consumer | adaptive
+    imu_grade: str = DEFAULT_IMU_GRADE  # adaptive (identified from the samples) | wide | a preset
     lever_arm_m: list[float] = field(default_factory=lambda: [0.0, -24.0, 0.0])   # master body RFU
     lever_arm_sigma_m: float = 1.0
     mounting_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])    # roll, pitch, heading
@@ -81,16 +88,17 @@ class AlignmentSection:
     delay_sigma_s: float = 0.02
     flexure_sigma_arcmin: float = 1.5             # dynamic hull flexure, per axis
     flexure_tau_s: float = 8.0                    # its correlation time
-    # issue 13, phase 1 prototype (off by default): windowed-NIS sigma inflation, consider terms
-    # for unmodelled misalignment, ALIGNED only while consistent (docs/consistency.md)
-    integrity_monitor: bool = False
+    # honest sigma and integrity (issue 13, docs/consistency.md): windowed-NIS sigma inflation,
+    # consider terms for what no motion observes, per-channel integrity on the wire (v1.1),
+    # ALIGNED only while consistent. false: the v1.0 rules (filter sigma as is)
+    integrity_monitor: bool = True
 
     def validate(self, where: str) -> None:
-        _choice(where, "filter", self.filter, ("robust", "paper", "kf"))
-        _choice(where, "h_variant", self.h_variant, ("full", "paper"))
-        _choice(where, "rate_source", self.rate_source, ("master", "stern"))
-        _choice(where, "imu_grade", self.imu_grade, ("adis16465", "adis16470", "consumer", "adaptive"))
-        _vector(where, "lever_arm_m", self.lever_arm_m, 200.0)
+        _choice(where, "filter", self.filter, FILTERS)
+        _choice(where, "h_variant", self.h_variant, H_VARIANTS)
+        _choice(where, "rate_source", self.rate_source, RATE_SOURCES)
+        _choice(where, "imu_grade", self.imu_grade, IMU_GRADE_CHOICES)
+        _vector(where, "lever_arm_m", self.lever_arm_m, LEVER_ARM_MAX_M)
         _vector(where, "mounting_deg", self.mounting_deg, 45.0)
         _positive(where, "lever_arm_sigma_m", self.lever_arm_sigma_m)
         _positive(where, "mounting_sigma_deg", self.mounting_sigma_deg)
@@ -100,8 +108,8 @@ class AlignmentSection:
         _positive(where, "delay_sigma_s", self.delay_sigma_s)
         _positive(where, "flexure_sigma_arcmin", self.flexure_sigma_arcmin)
         _positive(where, "flexure_tau_s", self.flexure_tau_s)
-        if abs(self.delay_s) > 0.5:
-            raise ConfigError(f"{where}.delay_s: {self.delay_s} s is beyond the 0.5 s the loop accepts")
+        if abs(self.delay_s) > DELAY_MAX_S:
+            raise ConfigError(f"{where}.delay_s: {self.delay_s} s is beyond the {DELAY_MAX_S:g} s the loop accepts")
 
     @property
     def mounting_rad(self) -> tuple[float, float, float]:
@@ -110,8 +118,9 @@ class AlignmentSection:
 
 @dataclass
 class ThresholdsSection:
-    aligned_roll_pitch_sigma_deg: float = 0.05    # ALIGNED when 1-sigma below these ...
-    aligned_heading_sigma_deg: float = 0.1
+    # ALIGNED when 1-sigma below these (3 sigma inside the 0.2 deg pointing budget) ...
+    aligned_roll_pitch_sigma_deg: float = 0.066
+    aligned_heading_sigma_deg: float = 0.066
     aligned_hold_s: float = 2.0                   # ... continuously for this long
     master_timeout_periods: float = 2.0           # COASTING after this many missed master periods
     imu_timeout_periods: float = 10.0             # FAULT after this many missed IMU periods
@@ -119,12 +128,15 @@ class ThresholdsSection:
     max_future_s: float = 0.05                    # time of validity this far ahead of the clock: rejected
     coast_max_s: float = 600.0                    # beyond this in COASTING the attitude is flagged invalid
     max_attitude_sigma_deg: float = 2.0           # ATT_VALID is cleared above this 1-sigma
-    degraded_sigma_deg: float = 0.2               # integrity: DEGRADED above this 1-sigma (issue 13)
+    degraded_sigma_deg: float = 0.2               # a channel is DEGRADED above this 1-sigma (v1.1)
     max_extrapolation_s: float = 0.02             # outputs extrapolate at most this far past the newest IMU sample
 
     def validate(self, where: str) -> None:
         for f in fields(self):
             _positive(where, f.name, getattr(self, f.name))
+        if self.degraded_sigma_deg > self.max_attitude_sigma_deg:
+            raise ConfigError(f"{where}.degraded_sigma_deg: {self.degraded_sigma_deg} exceeds "
+                              f"max_attitude_sigma_deg ({self.max_attitude_sigma_deg})")
         if self.master_timeout_periods < 1.0:
             raise ConfigError(f"{where}.master_timeout_periods: must be >= 1 (got {self.master_timeout_periods})")
 

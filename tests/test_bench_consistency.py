@@ -50,9 +50,11 @@ def test_overconfident_sigma_and_the_longest_claimed_bad_stretch():
 
 def test_one_job_scores_every_configuration_on_the_same_run():
     rs = run_consistency_job(("ship-ss5", "adis16470", 1, 30.0, 10.0,
-                              ("default", "preset:adis16470", "preset:consumer"), "widened"))
-    assert [r.config for r in rs] == ["default", "preset:adis16470", "preset:consumer"]
-    # the default configuration is the adis16470 preset: identical numbers
-    assert rs[0].axes == rs[1].axes
-    assert rs[0].axes != rs[2].axes
+                              ("v1.0", "preset:adis16470", "preset:consumer"), "widened"))
+    assert [r.config for r in rs] == ["v1.0", "preset:adis16470", "preset:consumer"]
+    # the same preset with and without the honest sigma: the same estimates (it changes only
+    # what is reported), a larger reported sigma (smaller NEES)
+    assert [a.rms_deg for a in rs[0].axes] == [a.rms_deg for a in rs[1].axes]
+    assert all(b.nees < a.nees for a, b in zip(rs[0].axes, rs[1].axes))
+    assert rs[1].axes != rs[2].axes
     assert all(math.isfinite(a.rms_deg) for a in rs[0].axes)

@@ -1,51 +1,71 @@
-"""Integrity rules (firmware_py/integrity.py): per-channel GOOD / DEGRADED / INVALID and ALIGNED
-only while consistent."""
+"""Integrity rules (firmware_py/integrity.py): per-channel GOOD / DEGRADED / INVALID, the ALIGNED
+condition only while consistent, and the v1.0 rules when switched off."""
 import math
 
 import pytest
 
-from firmware_py.integrity import Channel, IntegrityConfig, IntegrityMonitor
+from firmware_py.integrity import AttitudeIntegrity, Channel, IntegrityConfig
 
 D = math.radians
 
 
+class _Step:
+    def __init__(self, nis):
+        self.nis_vel = self.nis_att = nis
+
+
+def monitor(nis: float | None = 3.0, **cfg) -> AttitudeIntegrity:
+    """A monitor whose NIS window is full of ``nis`` per group (3 = consistent, 3 dof)."""
+    m = AttitudeIntegrity(IntegrityConfig(**cfg))
+    if nis is not None:
+        for _ in range(m.nis.cfg.window):
+            m.on_update(_Step(nis))
+    return m
+
+
 def test_channels_are_judged_separately():
-    m = IntegrityMonitor()
-    st = m.assess(0, (D(0.03), D(0.03), D(0.5)), True, False)
+    m = monitor()
+    st = m.assess((D(0.03), D(0.03), D(0.5)))
     # a heading that has not converged does not cost the receiver its tilt
     assert st.roll_pitch is Channel.GOOD and st.heading is Channel.DEGRADED
-    assert st.att_valid and not st.aligned
-    st = m.assess(0, (D(0.03), D(3.0), D(0.05)), True, False)
+    assert st.att_valid and not st.aligned_ok
+    st = m.assess((D(0.03), D(3.0), D(0.05)))
     assert st.roll_pitch is Channel.INVALID and st.heading is Channel.GOOD and not st.att_valid
-    st = m.assess(0, (math.nan, 0.0, 0.0), True, False)
-    assert st.roll_pitch is Channel.INVALID
+    assert m.assess((math.nan, 0.0, 0.0)).roll_pitch is Channel.INVALID
+    st = m.assess(None)       # no estimate: both channels INVALID on the wire
+    assert (st.roll_pitch, st.heading, st.att_valid) == (Channel.INVALID, Channel.INVALID, False)
 
 
 def test_degraded_limit_is_configurable_default_0p2_deg():
     assert IntegrityConfig().degraded_sigma_deg == 0.2
-    m = IntegrityMonitor(IntegrityConfig(degraded_sigma_deg=0.1))
-    assert m.assess(0, (D(0.15),) * 3, True, False).roll_pitch is Channel.DEGRADED
+    assert monitor(degraded_sigma_deg=0.1).assess((D(0.15),) * 3).roll_pitch is Channel.DEGRADED
+    assert monitor().assess((D(0.15),) * 3).roll_pitch is Channel.GOOD
     with pytest.raises(ValueError):
         IntegrityConfig(degraded_sigma_deg=3.0, invalid_sigma_deg=2.0)
 
 
 def test_small_sigma_with_inconsistent_innovations_is_never_good_nor_aligned():
     # the failure it prevents: ALIGNED at 0.05 deg while the innovations say the model is wrong
-    m = IntegrityMonitor()
-    for k in range(100):
-        st = m.assess(k * 100_000, (D(0.01),) * 3, False, True)
-        assert not st.aligned
-        assert st.roll_pitch is Channel.DEGRADED and st.heading is Channel.DEGRADED
+    st = monitor(nis=12.0).assess((D(0.01),) * 3)
+    assert not st.aligned_ok and st.inconsistent
+    assert st.roll_pitch is Channel.DEGRADED and st.heading is Channel.DEGRADED
+    # a window not yet full is not "consistent" either: no ALIGNED on a few steps
+    st = monitor(nis=None).assess((D(0.01),) * 3)
+    assert not st.aligned_ok and not st.inconsistent
+    assert monitor().assess((D(0.01),) * 3).aligned_ok
 
 
-def test_aligned_after_hold_and_dropped_at_once():
-    m = IntegrityMonitor(IntegrityConfig(hold_s=2.0))
-    good = (D(0.01), D(0.01), D(0.02))
-    assert not m.assess(0, good, True, False).aligned
-    assert not m.assess(1_900_000, good, True, False).aligned
-    assert m.assess(2_000_000, good, True, False).aligned
-    # consistency lost for one step: out of ALIGNED at once, and the hold starts again
-    assert not m.assess(2_100_000, good, False, False).aligned
-    assert not m.assess(2_200_000, good, True, False).aligned
-    assert m.assess(4_200_000, good, True, False).aligned
-    assert not m.assess(4_300_000, good, True, False, have_estimate=False).aligned
+def test_aligned_thresholds_keep_3_sigma_inside_the_pointing_budget():
+    c = IntegrityConfig()
+    assert 3 * c.aligned_rp_sigma_deg <= c.degraded_sigma_deg and 3 * c.aligned_heading_sigma_deg <= c.degraded_sigma_deg
+    assert not monitor().assess((D(0.07), D(0.01), D(0.01))).aligned_ok
+
+
+def test_switched_off_applies_the_v1_0_rules():
+    m = AttitudeIntegrity(IntegrityConfig(), enabled=False)
+    for _ in range(60):
+        m.on_update(_Step(50.0))           # wildly inconsistent: v1.0 does not look
+    st = m.assess((D(0.01),) * 3)
+    assert (st.roll_pitch, st.heading) == (Channel.NOT_REPORTED, Channel.NOT_REPORTED)
+    assert st.att_valid and st.aligned_ok and not st.inconsistent
+    assert not m.assess((D(2.5), 0.0, 0.0)).att_valid
