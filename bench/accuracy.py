@@ -618,8 +618,8 @@ def consistency_markdown(spec: ConsistencySpec, rows: list[dict], wall_s: float,
          f"configurations {', '.join(spec.configs)}; {spec.duration_s:.0f} s per run, scored after "
          f"{spec.converge_s:.0f} s; sensor model `{spec.sensor_model}`; {wall_s:.0f} s on {spec.jobs} "
          f"workers, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.\n",
-         "Errors against the simulated truth at STERN_TIME's time of validity, sigma = the filter's "
-         "attitude 1σ at that output. Per axis (roll / pitch / heading): RMS (median over seeds, deg); "
+         "Errors against the simulated truth at STERN_TIME's time of validity, sigma = the 1σ the "
+         "unit reports at that output (STERN_ACCURACY's value). Per axis (roll / pitch / heading): RMS (median over seeds, deg); "
          "in 3σ = % of valid outputs after convergence with |error| ≤ 3σ (pooled mean over seeds; "
          "target ≥ 99 %), worst seed in brackets; NEES = mean (e/σ)² per axis (1 = consistent; median "
          "over seeds) and over 3 axes (3 = consistent); bad = longest time (s) an output was flagged "

@@ -86,30 +86,38 @@ class AttitudeIntegrity:
         self._aligned_rp = math.radians(c.aligned_rp_sigma_deg)
         self._aligned_h = math.radians(c.aligned_heading_sigma_deg)
         self._p0_nabla: tuple | None = None
+        self._steps = 0             # filter steps seen: the consider terms change only there
+        self._terms = None          # (key, tilt consider var, rotation var, inflation)
 
     def start(self, ta) -> None:
         """A new alignment (``ta`` just started): a fresh NIS window, the accelerometer-bias prior
         the consider term measures observability against."""
         self.nis.reset()
+        self._terms = None
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 2))
 
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.nis.update((result.nis_vel, result.nis_att))
+        self._steps += 1
 
     def sigma(self, ta) -> tuple[float, float, float]:
         """The (roll, pitch, heading) 1-sigma the unit reports, rad."""
         sig = ta.attitude_sigma()
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
-        n0 = ta.layout.nabla.start
-        P = ta.kf.P
-        # consider magnitudes: the configured (or identified) grade's own misalignment 1-sigmas
-        imu = ta.cfg.imu
-        cv = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
-                                                self._p0_nabla, imu.accel_misalign_sigma)
-        return consistency.honest_sigma(sig, self.nis.inflation(), cv, imu.gyro_misalign_sigma ** 2)
+        key = (self._steps, id(ta.kf))     # P and the NIS window change only at a filter step
+        terms = self._terms
+        if terms is None or terms[0] != key:
+            n0 = ta.layout.nabla.start
+            P = ta.kf.P
+            # consider magnitudes: the configured (or identified) grade's own misalignment 1-sigmas
+            imu = ta.cfg.imu
+            cv = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
+                                                    self._p0_nabla, imu.accel_misalign_sigma)
+            terms = self._terms = (key, cv, imu.gyro_misalign_sigma ** 2, self.nis.inflation())
+        return consistency.honest_sigma(sig, terms[3], terms[1], terms[2])
 
     def converged(self, ta) -> bool:
         """Are the learned values (biases, mounting, lever arm) worth storing? The filter's *own*
