@@ -14,7 +14,7 @@ from math import radians
 
 from . import kalman
 from . import measurements as meas
-from .imu_model import ADAPTIVE_GRADE, ImuNoise, imu_preset
+from .imu_model import ADAPTIVE_GRADE, MID_GRADE, ImuNoise, imu_preset
 from .state_blocks import BLOCK_SWITCHES
 
 RATE_SOURCES = ("master", "stern")
@@ -27,7 +27,7 @@ DELAY_MAX_S = 0.5
 
 
 def _default_imu() -> ImuNoise:
-    return ImuNoise.adis16470()
+    return imu_preset(MID_GRADE)
 
 
 @dataclass

@@ -80,6 +80,9 @@ IMU_GRADES: tuple[str, ...] = tuple(IMU_PRESETS)
 # that preset; ``wide`` is the grade-free prior (noise of the mid class, turn-on uncertainties of
 # the widest), kept as an option for a unit that fits no preset.
 ADAPTIVE_GRADE = "adaptive"
+# the mid class: the engine's model where no grade is identified yet (study defaults), the mid
+# noise of the wide prior, and the unit the simulator's scenarios fit by default
+MID_GRADE = "adis16470"
 WIDE_GRADE = "wide"
 IMU_GRADE_CHOICES: tuple[str, ...] = (ADAPTIVE_GRADE, WIDE_GRADE) + IMU_GRADES
 DEFAULT_IMU_GRADE = ADAPTIVE_GRADE
@@ -90,5 +93,5 @@ def imu_preset(grade: str) -> ImuNoise:
     grade identification to a preset name first)."""
     if grade == WIDE_GRADE:
         from .adaptive_noise import wide_prior
-        return wide_prior(ImuNoise.adis16470(), ImuNoise.consumer())
+        return wide_prior(IMU_PRESETS[MID_GRADE](), ImuNoise.consumer())
     return IMU_PRESETS[grade]()

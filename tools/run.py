@@ -119,12 +119,12 @@ class _ReportedByBusWatch(logging.Filter):
 def build_parser() -> argparse.ArgumentParser:
     from drivers.logsetup import LEVELS
 
-    ap = argparse.ArgumentParser(prog="shipatt run", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--interface", default=None, help="socketcan | virtual | udp_multicast (default: config)")
-    ap.add_argument("--channel", default=None, help="e.g. can0, vcan0 (default: config)")
+    from tools.args import Parser, bus_options
+
+    ap = Parser(prog="shipatt run", description=__doc__)
+    bus_options(ap, default_from_config=True)
     ap.add_argument("--config", help="firmware TOML configuration (default: built-in defaults)")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (tests)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGTERM/SIGINT)")
     ap.add_argument("--log-level", choices=LEVELS, default="info",
                     help="least severe messages logged (default info: start/stop, mode changes, faults)")
     ap.add_argument("--quiet", action="store_true", help="same as --log-level warning (faults only)")
@@ -174,6 +174,8 @@ def _run(args) -> int:
     except (ConfigError, BusConfigError, ValueError) as exc:
         log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
         return exitcodes.CONFIG
+    from tools.args import warn_if_alone_on_virtual
+    warn_if_alone_on_virtual("shipatt run", bus.interface, log.warning)
     cal_path = cfg.calibration.state_file
     loaded = None
     if cal_path:

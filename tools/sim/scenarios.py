@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_py.imu_model import MID_GRADE
 from tools.sim import tomlio
 from tools.sim.motion import Pulse, ShipMotion, Sinusoid, VehicleMotion
 from tools.sim.sensors import (SENSOR_MODELS, Dropout, MasterParams, TransportParams, get_imu_grade,
@@ -148,7 +149,9 @@ class Scenario:
     flexure: FlexureParams = field(default_factory=lambda: FlexureParams(
         static_rad=(2.0 * ARCMIN, 0.5 * ARCMIN, 1.0 * ARCMIN),
         sigma_rad=(1.0 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN), tau_s=(8.0, 8.0, 12.0)))
-    imu_grade: str = "adis16465"
+    # the mid-class unit (one place: firmware_py.imu_model.MID_GRADE); the firmware's default
+    # (imu_grade = "adaptive") identifies whatever grade is simulated
+    imu_grade: str = MID_GRADE
     imu_temp_c: float = 25.0
     sensor_model: str = "datasheet"         # "datasheet" | "widened" (tools/sim/sensors.py)
     ship: ShipParams = field(default_factory=ShipParams)
@@ -314,11 +317,20 @@ def _ship_turns() -> Scenario:
     sc.ship.turns = [Pulse(20.0, 40.0, 90 * DEG), Pulse(100.0, 40.0, -90 * DEG),
                      Pulse(300.0, 40.0, 45 * DEG), Pulse(450.0, 40.0, -45 * DEG)]
     return sc
+def _ship_quay() -> Scenario:
+    # moored: no way on, a gentle harbour swell. The IMU sees little more than its own noise, so
+    # consecutive frames often quantize to the same bytes (the replay guard must keep them all).
+    ship = ShipParams(sea_state=1, speed_mps=0.0, roll_amp_rad=0.3 * DEG, roll_period_s=8.0,
+                      pitch_amp_rad=0.1 * DEG, pitch_period_s=6.0, yaw_amp_rad=0.05 * DEG,
+                      yaw_period_s=20.0, heave_amp_m=0.05, heave_period_s=6.0, surge_amp_m=0.02,
+                      surge_period_s=30.0, sway_amp_m=0.03, sway_period_s=25.0)
+    return Scenario(name="ship-quay", description="moored at the quay: no speed, roll 0.3 deg, "
+                    "pitch 0.1 deg, heave 5 cm (harbour swell)", ship=ship)
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _paper_vehicle_1(), _paper_vehicle_2(), _ship(3), _ship(4), _ship(5), _ship(6),
-    _ship_flexure(), _ship_dropouts(), _ship(2), _ship_harbour(), _ship_straight(), _ship_turns(),
+    _ship_flexure(), _ship_dropouts(), _ship_quay(), _ship(2), _ship_harbour(), _ship_straight(), _ship_turns(),
     _ship_consumer_calm())}
 
 
