@@ -14,7 +14,7 @@ from math import radians
 
 from . import kalman
 from . import measurements as meas
-from .imu_model import ImuNoise, imu_preset
+from .imu_model import ADAPTIVE_GRADE, MID_GRADE, ImuNoise, imu_preset
 from .state_blocks import BLOCK_SWITCHES
 
 RATE_SOURCES = ("master", "stern")
@@ -27,7 +27,7 @@ DELAY_MAX_S = 0.5
 
 
 def _default_imu() -> ImuNoise:
-    return ImuNoise.adis16470()
+    return imu_preset(MID_GRADE)
 
 
 @dataclass
@@ -120,17 +120,21 @@ class AlignmentConfig:
             bad("imu", "must be an ImuNoise")
 
     @classmethod
-    def from_firmware(cls, a, rates, *, thresholds) -> "AlignmentConfig":
+    def from_firmware(cls, a, rates, grade: str | None = None, *, thresholds) -> "AlignmentConfig":
         """From :class:`firmware_py.config.AlignmentSection`, ``RatesSection`` and
         ``ThresholdsSection`` (its ``max_master_age_s`` is the engine's too: one configured value
-        for the loop's stale gate and the engine's age check)."""
+        for the loop's stale gate and the engine's age check); ``grade``: the preset the loop
+        identified for ``imu_grade = "adaptive"`` (firmware_py/grade_id.py). Without one (a tool
+        building an engine with no samples seen) "adaptive" is the mid class."""
+        grade = grade if grade is not None else a.imu_grade
+        imu = _default_imu() if grade == ADAPTIVE_GRADE else imu_preset(grade)
         return cls(filter=a.filter, h_variant=a.h_variant, rate_source=a.rate_source,
                    lever_arm=tuple(a.lever_arm_m), lever_arm_sigma=a.lever_arm_sigma_m,
                    mounting=tuple(a.mounting_rad), mounting_sigma=radians(a.mounting_sigma_deg),
                    # the block switches have the same names on both sides (state_blocks.BLOCKS)
                    **{sw: getattr(a, sw) for sw in BLOCK_SWITCHES},
                    update_period_s=1.0 / rates.filter_hz, master_period_s=1.0 / rates.master_hz,
-                   imu=imu_preset(a.imu_grade),
+                   imu=imu,
                    master_vel_sigma=a.master_vel_sigma_mps,
                    master_att_sigma=radians(a.master_att_sigma_deg),
                    master_heading_sigma=radians(a.master_heading_sigma_deg),

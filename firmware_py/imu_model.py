@@ -75,8 +75,23 @@ IMU_PRESETS: dict[str, Callable[[], ImuNoise]] = {
     "consumer": ImuNoise.consumer,
 }
 IMU_GRADES: tuple[str, ...] = tuple(IMU_PRESETS)
-DEFAULT_IMU_GRADE = "adis16470"
+# Modes that pick the model at run time (issue 13, docs/consistency.md): ``adaptive`` identifies
+# the grade from the measured noise of the unit's own samples (firmware_py/grade_id.py) and uses
+# that preset; ``wide`` is the grade-free prior (noise of the mid class, turn-on uncertainties of
+# the widest), kept as an option for a unit that fits no preset.
+ADAPTIVE_GRADE = "adaptive"
+# the mid class: the engine's model where no grade is identified yet (study defaults), the mid
+# noise of the wide prior, and the unit the simulator's scenarios fit by default
+MID_GRADE = "adis16470"
+WIDE_GRADE = "wide"
+IMU_GRADE_CHOICES: tuple[str, ...] = (ADAPTIVE_GRADE, WIDE_GRADE) + IMU_GRADES
+DEFAULT_IMU_GRADE = ADAPTIVE_GRADE
 
 
 def imu_preset(grade: str) -> ImuNoise:
+    """The model of a preset, or of the ``wide`` prior (``adaptive`` is resolved by the loop's
+    grade identification to a preset name first)."""
+    if grade == WIDE_GRADE:
+        from .adaptive_noise import wide_prior
+        return wide_prior(IMU_PRESETS[MID_GRADE](), ImuNoise.consumer())
     return IMU_PRESETS[grade]()

@@ -35,7 +35,10 @@ from .inbound import ReplayGuard
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
 from .diagnostics import build_diagnostics
+from .grade_id import GradeIdentifier
 from .imu_gate import ImuGate
+from .imu_model import ADAPTIVE_GRADE
+from .integrity import AttitudeIntegrity, IntegrityConfig
 from .modes import ModeMachine
 from .output_schedule import OutputScheduler
 from .ship_time import ShipTimeBase, TimeVerdict
@@ -93,8 +96,10 @@ class FirmwareStats:
 class Firmware:
     """Wiring of the parts around :class:`TransferAlignment`: the inbound replay guard (below),
     the ship-time base (:class:`ShipTimeBase`, sole owner of the time reference), IMU and master
-    gating, the mode machine (:class:`ModeMachine`), the status flags (:class:`StatusFlags`),
-    the output scheduler (:class:`OutputScheduler`) and the calibration lifecycle."""
+    gating, the IMU grade identification (:class:`GradeIdentifier`, ``imu_grade = "adaptive"``),
+    the reported sigma and integrity (:class:`AttitudeIntegrity`), the mode machine
+    (:class:`ModeMachine`), the status flags (:class:`StatusFlags`), the output scheduler
+    (:class:`OutputScheduler`) and the calibration lifecycle."""
 
     def __init__(self, cfg: FirmwareConfig, codec: Codec, calibration: dict | None = None):
         """``calibration``: a stored :meth:`calibration` dict for a warm start (the host loads it;
@@ -117,8 +122,8 @@ class Firmware:
         self._max_master_age_us = int(th.max_master_age_s * US)
         self._max_future_us = int(th.max_future_s * US)
         self.modes = ModeMachine(self._event, int(th.aligned_hold_s * US))
-        self._aligned_rp = th.aligned_roll_pitch_sigma_deg * DEG
-        self._aligned_h = th.aligned_heading_sigma_deg * DEG
+        self.integrity = AttitudeIntegrity(IntegrityConfig.from_thresholds(th), cfg.alignment.integrity_monitor)
+        self.grade_id = GradeIdentifier() if cfg.alignment.imu_grade == ADAPTIVE_GRADE else None
         self._max_sigma = th.max_attitude_sigma_deg * DEG
         self._coast_max_us = int(th.coast_max_s * US)
         self._max_extrapolation_us = int(th.max_extrapolation_s * US)
@@ -177,8 +182,9 @@ class Firmware:
 
     def calibration(self) -> dict | None:
         """What the unit has learned (mounting, lever arm, biases, delay, gyro scale), for the host
-        to store: the newest values from ALIGNED, else the values it started from; None when it
-        has learned nothing yet (never a half-converged estimate)."""
+        to store: the newest values from a converged filter (:meth:`AttitudeIntegrity.converged`),
+        else the values it started from; None when it has learned nothing yet (never a
+        half-converged estimate)."""
         return self._good_cal
 
     def report_host_event(self, t_us: int, text: str) -> None:
@@ -246,7 +252,8 @@ class Firmware:
         if sched.accuracy_due(now_us):
             out += self.codec.encode_accuracy(self._accuracy())
         if sched.diag_due(now_us):
-            if self.modes.mode is Mode.ALIGNED and self.ta is not None:   # learned values worth keeping
+            if (self.ta is not None and self.modes.mode in (Mode.FINE, Mode.ALIGNED)
+                    and self.integrity.converged(self.ta)):       # learned values worth keeping
                 self._good_cal = self.ta.calibration()
             out += self.codec.encode_diagnostics(self._diagnostics())
         return out
@@ -307,11 +314,14 @@ class Firmware:
         self._last_imu = s
         self._last_imu_rx_us = now_us
         self.stats.imu_samples += 1
-        if self.ta is None:
-            return []
-        self.ta.on_imu(s.tov_us, s.gyro, s.accel)
-        if self.modes.mode is Mode.FAULT and self.ta.healthy:
-            self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
+        gid = self.grade_id
+        if gid is not None and gid.grade is None:
+            gid.push(s.tov_us, s.gyro, s.accel)
+        if self.ta is not None:
+            self.ta.on_imu(s.tov_us, s.gyro, s.accel)
+            if self.modes.mode is Mode.FAULT and self.ta.healthy:
+                self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
+        # driven by the IMU while waiting as well (WAITING lasts while the grade is identified)
         if self.schedule.imu_due(s.tov_us):
             self._imu_rx_of_output = now_us
             return self._emit_output(now_us, imu_driven=True)
@@ -366,6 +376,7 @@ class Firmware:
             return
         if result is not None:
             self.stats.updates += 1
+            self.integrity.on_update(result)
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
@@ -395,6 +406,9 @@ class Firmware:
     def _try_start(self, now_us: int, meas: MasterMeasurement) -> None:
         if self._last_imu is None or self._position is None:
             return
+        gid = self.grade_id
+        if gid is not None and not gid.ready:      # a few seconds of samples first
+            return
         cal = self._calibration
         self.ta = TransferAlignment(self._alignment_config(warm=cal is not None))
         if cal is not None:
@@ -405,10 +419,14 @@ class Firmware:
                 self.ta = TransferAlignment(self._alignment_config())
         p = self._position
         self.ta.start(self._last_imu.tov_us, meas, p.lat, p.lon, p.height)
+        self.integrity.start(self.ta)
         self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
 
     def _alignment_config(self, warm: bool = False) -> AlignmentConfig:
-        c = AlignmentConfig.from_firmware(self.cfg.alignment, self.cfg.rates, thresholds=self.cfg.thresholds)
+        gid = self.grade_id
+        c = AlignmentConfig.from_firmware(self.cfg.alignment, self.cfg.rates,
+                                          grade=gid.grade if gid is not None else None,
+                                          thresholds=self.cfg.thresholds)
         if warm:
             # stored values are better known than the configured ones; not too tight, so that a
             # unit re-mounted since the save still converges (the innovation gate adapts)
@@ -439,8 +457,7 @@ class Firmware:
             self._set_mode(now_us, Mode.COASTING, "master data lost: free inertial")
 
     def _sigma_good(self) -> bool:
-        sr, sp, sh = self.ta.attitude_sigma()
-        return sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
+        return self.integrity.assess(self.integrity.sigma(self.ta)).aligned_ok
 
     def _check_aligned(self, now_us: int) -> None:
         if self.ta is None or self.modes.mode not in (Mode.FINE, Mode.ALIGNED):
@@ -483,13 +500,15 @@ class Firmware:
         valid = False
         roll = pitch = heading = 0.0
         rate = (0.0, 0.0, 0.0)
+        judged = self.integrity.assess(None)
         if ta is not None and imu_driven and self.modes.mode in (Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING):
             sol = ta.solution(tov)
             roll, pitch, heading = sol.attitude
             rate = sol.rate
             values = (roll, pitch, heading) + tuple(rate)
             if all(math.isfinite(v) for v in values):
-                valid = (max(sol.sigma) < self._max_sigma
+                judged = self.integrity.assess(self.integrity.sigma(ta))
+                valid = (judged.att_valid
                          and not self.modes.coasted_longer_than(now_us, self._coast_max_us)
                          and not self.flags.recent(SternStatus.FAULT, now_us))
             else:  # never let a NaN reach the bus
@@ -498,15 +517,23 @@ class Firmware:
         if imu_driven and self._imu_rx_of_output is not None and len(self.output_log) < 200_000:
             self.output_log.append((now_us, self._imu_rx_of_output))
         heading = heading % (2.0 * math.pi)
+        status = self._status(now_us)
+        if judged.inconsistent:
+            status |= SternStatus.INCONSISTENT
         out = SternOutput(tov_us=tov, roll=roll, pitch=pitch, heading=heading, rate_body=rate,
-                          mode=self.modes.mode, status=self._status(now_us), att_valid=valid)
+                          mode=self.modes.mode, status=status, att_valid=valid,
+                          rp_integrity=judged.roll_pitch, heading_integrity=judged.heading)
         return self.codec.encode_output(out)
 
     def _accuracy(self) -> SternAccuracy:
         if self.ta is None:
             big = self._max_sigma * 3
             return SternAccuracy(big, big, big)
-        return SternAccuracy(*self.ta.attitude_sigma())
+        return SternAccuracy(*self.integrity.sigma(self.ta))
+
+    def attitude_sigma(self) -> tuple[float, float, float]:
+        """The (roll, pitch, heading) 1-sigma the unit reports now (rad; nan before alignment)."""
+        return self.integrity.sigma(self.ta) if self.ta is not None else (math.nan,) * 3
 
     def _diagnostics(self) -> Diagnostics:
         return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,

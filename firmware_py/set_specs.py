@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from typing import Callable
 
-from .frames import (Diagnostics, ImuSample, MasterMode, MasterNav, MasterPosition, Mode, Reject,
-                     SternAccuracy, SternOutput, SternStatus)
+from .frames import (Diagnostics, ImuSample, Integrity, MasterMode, MasterNav, MasterPosition, Mode,
+                     Reject, SternAccuracy, SternOutput, SternStatus)
 
 _STATUS = tuple(SternStatus)        # STATUS_* signal i is SternStatus bit i
 _MODES = tuple(Mode)
 _MASTER_MODES = tuple(MasterMode)
+_INTEGRITY = tuple(Integrity)
 _STATUS_BITS: dict[int, tuple[int, ...]] = {}        # status word -> its STATUS_* signal values
 
 
@@ -68,7 +69,8 @@ ENCODE: dict[str, dict] = {
         "pre": ["st = status_bits(int(o.status))"],
         "STERN_ATTITUDE": {"ROLL": "o.roll", "PITCH": "o.pitch", "HEADING": "o.heading",
                            "ATT_VALID": "o.att_valid"},
-        "STERN_TIME": {"STERN_TOV": "o.tov_us", "MODE": "o.mode", **_STATUS_SIGNALS},
+        "STERN_TIME": {"STERN_TOV": "o.tov_us", "MODE": "o.mode", **_STATUS_SIGNALS,
+                       "RP_INTEGRITY": "o.rp_integrity", "HEADING_INTEGRITY": "o.heading_integrity"},
         "STERN_RATE": {"RATE_X": "o.rate_body[0]", "RATE_Y": "o.rate_body[1]", "RATE_Z": "o.rate_body[2]"},
     },
     "STERN_ACCURACY": {
@@ -108,7 +110,8 @@ BUILD: dict[str, str] = {
     "MASTER_POS": "MasterPosition(LATITUDE, LONGITUDE, HEIGHT, POS_SIGMA)",
     "STERN_OUTPUT": "SternOutput(self._unwrap(STERN_TOV, self._bits_stern), ROLL, PITCH, HEADING, "
                     "(RATE_X, RATE_Y, RATE_Z), _MODES[MODE], status_word(("
-                    + ", ".join(_STATUS_SIGNALS) + ")), ATT_VALID)",
+                    + ", ".join(_STATUS_SIGNALS) + ")), ATT_VALID, _INTEGRITY[RP_INTEGRITY], "
+                    "_INTEGRITY[HEADING_INTEGRITY])",
     "STERN_ACCURACY": "SternAccuracy(ROLL_SIGMA, PITCH_SIGMA, HEADING_SIGMA)",
     "DIAG": "Diagnostics((GYRO_BIAS_X, GYRO_BIAS_Y, GYRO_BIAS_Z), (ACC_BIAS_X, ACC_BIAS_Y, ACC_BIAS_Z), "
             "(LEVER_ARM_X, LEVER_ARM_Y, LEVER_ARM_Z), (MOUNT_ROLL, MOUNT_PITCH, MOUNT_HEADING), "
@@ -127,7 +130,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {m: tuple(sig) for spec in ENCODE.values()
 def _scope(ratio_db: Callable[[float], float]) -> dict:
     return {"ImuSample": ImuSample, "MasterNav": MasterNav, "MasterPosition": MasterPosition,
             "SternOutput": SternOutput, "SternAccuracy": SternAccuracy, "Diagnostics": Diagnostics,
-            "Reject": Reject, "_MODES": _MODES, "_MASTER_MODES": _MASTER_MODES,
+            "Reject": Reject, "_MODES": _MODES, "_MASTER_MODES": _MASTER_MODES, "_INTEGRITY": _INTEGRITY,
             "status_bits": status_bits, "status_word": status_word, "ratio_db": ratio_db}
 
 

@@ -9,7 +9,7 @@ import pytest
 from firmware_py import config as fwcfg
 from firmware_py.alignment import AlignmentConfig, TransferAlignment
 from firmware_py.alignment_config import DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES
-from firmware_py.imu_model import IMU_GRADES
+from firmware_py.imu_model import IMU_GRADE_CHOICES
 from firmware_py.kalman import FILTERS
 from firmware_py.measurements import H_VARIANTS
 
@@ -29,7 +29,7 @@ def test_engine_defaults_agree_with_the_firmware_configuration():
 
 
 @pytest.mark.parametrize("key, choices", [("filter", FILTERS), ("h_variant", H_VARIANTS),
-                                          ("rate_source", RATE_SOURCES), ("imu_grade", IMU_GRADES)])
+                                          ("rate_source", RATE_SOURCES), ("imu_grade", IMU_GRADE_CHOICES)])
 def test_every_configurable_choice_builds_an_engine(key, choices):
     c = fwcfg.default_config()
     for v in choices:

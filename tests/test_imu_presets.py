@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from firmware_py.config import AlignmentSection
-from firmware_py.imu_model import DEFAULT_IMU_GRADE, IMU_GRADES, imu_preset
+from firmware_py.imu_model import DEFAULT_IMU_GRADE, IMU_GRADE_CHOICES, IMU_GRADES, imu_preset
 from tools.sim.sensors import IMU_GRADES as SIM_GRADES
 
 # the consumer preset is "assumed values": the filter assumes somewhat more white noise than the
@@ -40,5 +40,6 @@ def test_firmware_preset_matches_simulated_grade(grade):
 
 
 def test_configuration_choices_are_the_presets():
-    assert AlignmentSection().imu_grade == DEFAULT_IMU_GRADE in IMU_GRADES
+    assert AlignmentSection().imu_grade == DEFAULT_IMU_GRADE in IMU_GRADE_CHOICES
+    assert set(IMU_GRADE_CHOICES) - set(IMU_GRADES) == {"adaptive", "wide"}
     assert set(IMU_GRADES) <= set(SIM_GRADES)

@@ -186,10 +186,10 @@ def plot(result: CosimResult, arrays, err, path: Path, converge_s: float) -> Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    from firmware_py.config import AlignmentSection
+    from firmware_py.imu_model import MID_GRADE
     from tools.sim.scenarios import SCENARIOS
-    from firmware_py.imu_model import IMU_GRADES     # the firmware's grades (the simulator has each)
-    default_grade = AlignmentSection().imu_grade      # the firmware's default: one place
+    from tools.sim.sensors import IMU_GRADES
+    default_grade = MID_GRADE       # the simulated unit (the firmware identifies it): one place
     ap = Parser(prog="shipatt demo", description=__doc__)
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",
                     help=f"named scenario: {', '.join(SCENARIOS)} (default: %(default)s)")
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="random seed (default: %(default)s)")
     ap.add_argument("--imu-grade", "--imu", dest="imu_grade", default=default_grade, choices=sorted(IMU_GRADES),
                     metavar="GRADE", help=f"stern IMU grade: {' | '.join(IMU_GRADES)} (default: %(default)s, "
-                    "the firmware's)")
+                    "the scenarios')")
     ap.add_argument("--config", default=None, help="firmware TOML configuration (default: the built-in one, "
                     "with the scenario's lever arm and IMU grade)")
     ap.add_argument("--converge", type=float, default=60.0,

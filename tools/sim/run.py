@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tools.args import Parser
 from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
-from tools.sim.sensors import IMU_GRADES
+from tools.sim.sensors import IMU_GRADES, SENSOR_MODELS
 from tools.sim.simulation import simulate
 from tools.sim.writers import write_outputs
 # the simulator's names as importers on branches in flight spell them; new code imports the parts
@@ -42,6 +42,10 @@ def main_sim(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="override duration_s, s (default: the scenario's)")
     ap.add_argument("--imu-grade", default=None, help=f"override the stern IMU grade: {' | '.join(IMU_GRADES)} "
                     "(default: the scenario's)")
+    ap.add_argument("--sensor-model", default=None, choices=SENSOR_MODELS,
+                    help="override the IMU error model: datasheet (what the filter assumes) or "
+                         "widened (full misalignment, g-sensitivity, tempco, asymmetry; docs/simulator.md)"
+                         " (default: the scenario's)")
     ap.add_argument("--no-csv", action="store_true", help="write truth.npz only")
     args = ap.parse_args(argv)
     if args.output is None:
@@ -53,6 +57,8 @@ def main_sim(argv=None) -> int:
             kw["duration_s"] = args.duration
         if args.imu_grade is not None:
             kw["imu_grade"] = args.imu_grade
+        if args.sensor_model is not None:
+            kw["sensor_model"] = args.sensor_model
         if kw:
             sc = sc.with_overrides(**kw)
     except ValueError as e:

@@ -18,7 +18,7 @@ import numpy as np
 from firmware_py import attitude as att
 from firmware_py import earth
 from tools.sim.scenarios import Scenario
-from tools.sim.sensors import (MasterErrors, TriadErrors, corrupt_triad, get_imu_grade,
+from tools.sim.sensors import (MasterErrors, TriadErrors, corrupt_imu_widened, corrupt_triad, get_imu_grade,
                                master_errors)
 from tools.sim.truth import TwoBodyModel, build_model, imu_increments
 
@@ -26,6 +26,7 @@ from tools.sim.truth import TwoBodyModel, build_model, imu_increments
 # sea motion or the flexure of the same seed
 STREAM_MOTION, STREAM_FLEX, STREAM_GYRO, STREAM_ACCEL, STREAM_MASTER, STREAM_POS = range(6)
 N_STREAMS = 6
+WIDENED_STREAM = 0x51DE         # the widened sensor model's own stream ([seed, this])
 
 
 def spawn_rngs(seed: int, n: int = N_STREAMS):
@@ -175,8 +176,14 @@ def simulate(scenario: Scenario, seed: int) -> SimRun:
     t = t_us * 1e-6
     dth, dv = imu_increments(model, t)
     grade = get_imu_grade(scenario.imu_grade)
-    gyro, gerr = corrupt_triad(dth / dt, grade.gyro, dt, r_gyro)
-    accel, aerr = corrupt_triad(dv / dt, grade.accel, dt, r_accel)
+    if scenario.sensor_model == "widened":
+        # own stream (not r_gyro/r_accel): the datasheet path's draws stay exactly as they were
+        r_wide = np.random.default_rng([seed, WIDENED_STREAM])
+        (gyro, gerr), (accel, aerr) = corrupt_imu_widened(dth / dt, dv / dt, grade,
+                                                          scenario.imu_grade, dt, r_wide)
+    else:
+        gyro, gerr = corrupt_triad(dth / dt, grade.gyro, dt, r_gyro)
+        accel, aerr = corrupt_triad(dv / dt, grade.accel, dt, r_accel)
 
     kin = model.evaluate(t)
     truth = Truth(
