@@ -11,7 +11,7 @@ from __future__ import annotations
 import signal
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Iterator
 
 from drivers.pacing import Ticker
 from firmware_py.loop import Firmware
@@ -45,27 +45,62 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
     NMEA ports) gets every batch the firmware returned, empty ones too (they carry the time).
     Returns the number of inbound frames processed.
     """
-    def emit(t: int, outs: list) -> None:
-        for cid, data in outs:
-            sink(t, cid, data)
-        if outputs is not None:
-            outputs(t, outs)
+    return replay_columns(fw, _columns(frames), period_us, sink, progress, outputs)
 
+
+PROGRESS_EVERY = 20000      # frames between progress calls
+
+
+def _columns(frames: Iterable, size: int = 2048) -> Iterator[tuple[list, list, list]]:
+    ts: list[int] = []
+    ids: list[int] = []
+    ds: list[bytes] = []
+    for f in frames:
+        ts.append(f.t_us)
+        ids.append(f.can_id)
+        ds.append(f.data)
+        if len(ts) == size:
+            yield ts, ids, ds
+            ts, ids, ds = [], [], []
+    if ts:
+        yield ts, ids, ds
+
+
+def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], period_us: int,
+                   sink: Callable[[int, int, bytes], None], progress: Callable[[int], None] | None = None,
+                   outputs: Callable[[int, list], None] | None = None) -> int:
+    """:func:`replay` over chunks of columns ``(t_us, can_id, data)`` (``drivers.candump_fast``):
+    the same calls in the same order, without a frame object per line."""
+    on_frame, on_tick = fw.on_frame, fw.on_tick
     next_tick: int | None = None
     n = 0
-    for f in frames:
-        t = f.t_us
-        if next_tick is None:
-            next_tick = tick_grid(t, period_us)
-        while t >= next_tick:
-            emit(next_tick, fw.on_tick(next_tick))
-            next_tick += period_us
-        emit(t, fw.on_frame(t, f.can_id, f.data))
-        n += 1
-        if progress is not None and n % 20000 == 0:
-            progress(n)
+    for ts, ids, ds in chunks:
+        if next_tick is None and ts:
+            next_tick = tick_grid(ts[0], period_us)
+        for t, cid, data in zip(ts, ids, ds):
+            while t >= next_tick:
+                outs = on_tick(next_tick)
+                for c, d in outs:
+                    sink(next_tick, c, d)
+                if outputs is not None:
+                    outputs(next_tick, outs)
+                next_tick += period_us
+            outs = on_frame(t, cid, data)
+            if outs:
+                for c, d in outs:
+                    sink(t, c, d)
+            if outputs is not None:
+                outputs(t, outs)
+        if progress is not None:
+            for k in range(n - n % PROGRESS_EVERY + PROGRESS_EVERY, n + len(ts) + 1, PROGRESS_EVERY):
+                progress(k)
+        n += len(ts)
     if next_tick is not None:  # one last tick flushes pending low-rate outputs
-        emit(next_tick, fw.on_tick(next_tick))
+        outs = on_tick(next_tick)
+        for c, d in outs:
+            sink(next_tick, c, d)
+        if outputs is not None:
+            outputs(next_tick, outs)
     return n
 
 

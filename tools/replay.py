@@ -43,25 +43,30 @@ class Progress:
 
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 nmea_targets: list[str] = (), n2k_log: str | None = None) -> dict:
-    from drivers.candump import LogWriter, read_rx
-    from drivers.firmware_host import replay
+    from drivers.candump import LogWriter
+    from drivers.candump_fast import iter_columns
+    from drivers.firmware_host import replay_columns
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
 
-    with open(in_path, "rb") as fh:
-        total = sum(1 for _ in fh)
+    show = sys.stderr.isatty() if progress is None else progress
+    total = 0
+    if show:        # the line count only serves the bar (a pass over the whole log)
+        with open(in_path, "rb") as fh:
+            total = sum(1 for _ in fh)
     codec = Codec.from_file(None, cfg.ids or None)
     fw = Firmware(cfg, codec)
     from drivers import outputs as outputs_mod
     outputs = outputs_mod.build(cfg, lambda: Codec.from_file(None, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
-    bar = Progress(total, "replay", progress)
+    bar = Progress(total, "replay", show)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
     c0 = time.process_time()    # CPU time too: on a shared machine it varies less than wall time
     channel = "can0"
     try:
         with LogWriter(out_path, channel=channel, flush_every=0) as out:  # buffered: a replay is offline
-            n = replay(fw, read_rx(in_path), period_us, out.write, progress=bar, outputs=outputs or None)
+            n = replay_columns(fw, iter_columns(in_path), period_us, out.write,
+                               progress=bar if show else None, outputs=outputs or None)
     finally:
         outputs.close()
     wall = time.perf_counter() - t0
