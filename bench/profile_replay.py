@@ -28,6 +28,7 @@ from bench.common import machine_info, machine_markdown
 STAGES = ("candump", "codec/e2e", "loop", "alignment", "strapdown", "kalman/error_model", "other")
 _MODULE_STAGE = {
     os.path.join("drivers", "candump.py"): "candump",
+    os.path.join("drivers", "candump_fast.py"): "candump",
     os.path.join("firmware_py", "codec.py"): "codec/e2e",
     os.path.join("firmware_py", "e2e.py"): "codec/e2e",
     os.path.join("firmware_py", "loop.py"): "loop",

@@ -339,6 +339,7 @@ class CanPort:
         self._bus = bus
         self._recv = bus.recv
         self._send = bus.send
+        self._tx_msg = can.Message(check=False)
         self.stats = PortStats()
         self.on_state_change = on_state_change
         self._polls_since_state_check = 0
@@ -352,8 +353,13 @@ class CanPort:
             raise ValueError(f"{len(data)} data bytes > {MAX_CLASSIC_DLC} (classic CAN)")
         if not 0 <= can_id <= CAN_EFF_MASK:
             raise ValueError(f"bad CAN id {can_id!r}")
-        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=can_id > CAN_SFF_MASK,
-                          check=False)
+        # one Message reused for every send (python-can interfaces serialise or copy it in
+        # send(); building a Message per frame was a large part of the live loop's cost)
+        msg = self._tx_msg
+        msg.arbitration_id = can_id
+        msg.is_extended_id = can_id > CAN_SFF_MASK
+        msg.data = bytearray(data)      # the type can.Message(data=...) gives
+        msg.dlc = len(data)
         try:
             self._send(msg, timeout)
         except (can.CanError, OSError) as exc:

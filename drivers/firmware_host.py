@@ -8,6 +8,7 @@ The firmware never reads a clock; the host decides what "now" is:
 """
 from __future__ import annotations
 
+import gc
 import signal
 import time
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ from drivers.pacing import Ticker
 from firmware_py.loop import Firmware
 
 US = 1_000_000
+DRAIN_FRAMES = 16       # frames taken per wakeup after the first (a master set is 5, an IMU set 3)
 
 
 class ShipClock:
@@ -203,6 +205,10 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     window_max_ns = 0          # longest processing burst in the current one-second window
     watch = BusWatch()
     next_save_ns = t0 + int(save_interval_s * 1e9)
+    poll = getattr(port, "poll", None)
+    # everything built so far (codec, filter, configuration) lives as long as the loop: out of
+    # the collector's sight, so a full collection does not walk it (a p99 latency spike)
+    gc.freeze()
     while not stop.stop:
         deadline = ticker.next_deadline_ns()
         if end_ns is not None and deadline > end_ns:
@@ -214,20 +220,24 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             frame = port.recv(remaining / 1e9)
             if frame is None:
                 continue
-            b0 = mono()
-            _rx_us, can_id, data = frame
-            now = clock.now_us()
-            outs = fw.on_frame(now, can_id, data)
-            for cid, d in outs:
-                port.send(cid, d)
-            b1 = mono()
-            if outs and len(stats.latencies_us) < keep_latency:
-                stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
-            if outputs is not None:
-                outputs(now, outs)
+            # one wakeup per burst: the frames already waiting (the rest of an IMU or master
+            # set) are taken without blocking, up to DRAIN_FRAMES so a tick is never held long
+            batch = [frame] + poll(DRAIN_FRAMES) if poll is not None else (frame,)
+            for _rx_us, can_id, data in batch:
+                b0 = mono()
+                now = clock.now_us()
+                outs = fw.on_frame(now, can_id, data)
+                for cid, d in outs:
+                    port.send(cid, d)
                 b1 = mono()
-            window_busy += (b1 - b0) / 1e9
-            window_max_ns = max(window_max_ns, b1 - b0)
+                if outs and len(stats.latencies_us) < keep_latency:
+                    stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
+                if outputs is not None:
+                    outputs(now, outs)
+                    b1 = mono()
+                window_busy += (b1 - b0) / 1e9
+                if b1 - b0 > window_max_ns:
+                    window_max_ns = b1 - b0
         lateness = ticker.arrive()
         if len(stats.tick_jitter_us) < keep_latency:
             stats.tick_jitter_us.append(lateness // 1000)
@@ -264,6 +274,7 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             after_tick()
     if save_calibration is not None:
         _save(fw, save_calibration)
+    gc.unfreeze()
     return stats
 
 
