@@ -22,11 +22,9 @@ The result is the value congruent to the wire value that is nearest to the refer
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from types import MethodType
-from typing import Any, Callable
-
-import cantools
+from typing import TYPE_CHECKING, Any, Callable
 
 from . import e2e
 from .codec_gen import (FULL_CIRCLE_DEG, UNIT_TO_SI, SignalLayout, make_packer, make_physical_unpacker,  # noqa: F401
@@ -48,13 +46,61 @@ WRAPPING = frozenset({("STERN_ATTITUDE", "HEADING"), ("MASTER_HEADING", "HEADING
 
 _CRC_TABLE = e2e.CRC8_H2F_TABLE
 
+if TYPE_CHECKING:
+    import cantools
 
-def load_database(path: str | None = None) -> cantools.database.Database:
+
+def load_database(path: str | None = None) -> "cantools.database.Database":
     """Load a protocol DBC (default: protocol v1 shipped in ``dbc/``) strictly."""
+    import cantools     # here: ~0.1 s to import, and a codec built from a DbcSummary needs none
+
     if path is None:
         from dbc import path as dbc_path
         path = dbc_path()
     return cantools.database.load_file(path, strict=True)
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSummary:
+    """What the codec takes from one DBC message (its signals in DBC order)."""
+    frame_id: int
+    length: int
+    data_id: int | None                 # the E2E_DataID attribute
+    signals: tuple[SignalLayout, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class DbcSummary:
+    """Everything the codec reads from the DBC, for the protocol's messages, as plain data: a
+    codec built from it is the one built from the database (``drivers.codec_cache`` stores it
+    keyed by the DBC's content so a replay need not import cantools)."""
+    path: str | None                    # the DBC it came from (None: the shipped protocol v1)
+    messages: dict[str, MessageSummary]
+
+    @classmethod
+    def of(cls, db: "cantools.database.Database", path: str | None = None) -> "DbcSummary":
+        out = {}
+        for name in SCHEMA:
+            m = db.get_message_by_name(name)
+            attr = m.dbc.attributes.get(DATA_ID_ATTRIBUTE) if m.dbc is not None else None
+            out[name] = MessageSummary(int(m.frame_id), int(m.length),
+                                       None if attr is None else int(attr.value),
+                                       tuple(signal_layout(sg) for sg in m.signals))
+        return cls(path, out)
+
+    def to_json(self) -> dict:
+        return {"path": self.path, "messages": {
+            n: {"frame_id": m.frame_id, "length": m.length, "data_id": m.data_id,
+                "signals": [asdict(sg) for sg in m.signals]} for n, m in self.messages.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "DbcSummary":
+        def layout(sd: dict) -> SignalLayout:
+            ch = sd["choices"]
+            return SignalLayout(**{**sd, "choices": None if ch is None else {int(k): v for k, v in ch.items()}})
+        return cls(d["path"], {n: MessageSummary(m["frame_id"], m["length"], m["data_id"],
+                                                 tuple(layout(sd) for sd in m["signals"]))
+                               for n, m in d["messages"].items()})
 
 
 @dataclass(slots=True)
@@ -118,29 +164,42 @@ class _TxMessage:
 class Codec:
     """Encode/decode protocol v1 data sets. One instance per node; not thread-safe."""
 
-    def __init__(self, db: cantools.database.Database, id_overrides: dict[str, int] | None = None):
-        self.db = db
-        self.messages = {name: db.get_message_by_name(name) for name in SCHEMA}
+    def __init__(self, db: "cantools.database.Database | DbcSummary", id_overrides: dict[str, int] | None = None):
+        """``db``: the loaded DBC, or its :class:`DbcSummary` (then the cantools database is
+        loaded only if :attr:`db` / :attr:`messages` is asked for)."""
+        if isinstance(db, DbcSummary):
+            summary, self._db = db, None
+        else:
+            summary, self._db = DbcSummary.of(db), db
+        self._summary = summary
+        self._messages: dict | None = None
+        missing_msgs = set(SCHEMA) - set(summary.messages)
+        if missing_msgs:
+            raise ValueError(f"DBC lacks messages {sorted(missing_msgs)}")
+        msgs = summary.messages
         overrides = dict(id_overrides or {})
         unknown = set(overrides) - set(SCHEMA)
         if unknown:
             raise ValueError(f"id_overrides: unknown messages {sorted(unknown)}")
-        self.ids: dict[str, int] = {n: overrides.get(n, m.frame_id) for n, m in self.messages.items()}
+        self.ids: dict[str, int] = {n: overrides.get(n, msgs[n].frame_id) for n in SCHEMA}
         for n, i in self.ids.items():
             if not 0 <= i <= 0x7FF:
                 raise ValueError(f"{n}: CAN id {i:#x} is not an 11-bit id")
         if len(set(self.ids.values())) != len(self.ids):
             raise ValueError(f"CAN ids are not unique: {self.ids}")
         self.data_id_base: dict[str, int] = {}
-        for n, m in self.messages.items():
+        for n in SCHEMA:
+            m = msgs[n]
             if m.length != FRAME_LEN:
                 raise ValueError(f"{n}: DLC {m.length}, protocol v1 frames are 8 bytes")
-            self.data_id_base[n] = int(m.dbc.attributes[DATA_ID_ATTRIBUTE].value)
+            if m.data_id is None:
+                raise KeyError(DATA_ID_ATTRIBUTE)
+            self.data_id_base[n] = m.data_id
         if len(set(self.data_id_base.values())) != len(self.data_id_base):
             raise ValueError("E2E data IDs are not unique per message")
 
         self.layouts: dict[str, dict[str, SignalLayout]] = {
-            n: {s.name: signal_layout(s) for s in m.signals} for n, m in self.messages.items()}
+            n: {sg.name: sg for sg in msgs[n].signals} for n in SCHEMA}
         for n, names in SCHEMA.items():
             missing = set(names + E2E_SIGNALS) - set(self.layouts[n])
             if missing:
@@ -163,7 +222,7 @@ class Codec:
                 can_id = self.ids[n]
                 self._rx[can_id] = _RxMessage(n, can_id, self.data_id_base[n], unpack, rx_set, index, ordered)
                 self._tx[n] = _TxMessage(n, can_id, self.data_id_base[n], pack)
-                all_layouts = tuple(self.layouts[n][s.name] for s in self.messages[n].signals)
+                all_layouts = msgs[n].signals
                 self._phys[can_id] = (n, all_layouts, make_physical_unpacker(all_layouts, f"phys_{fn}"))
         self._tx_counter = {s: 0 for s in SETS}
         self._set_tx = {s: tuple(self._tx[n] for n in members) for s, members in SETS.items()}
@@ -176,6 +235,24 @@ class Codec:
     @classmethod
     def from_file(cls, path: str | None = None, id_overrides: dict[str, int] | None = None) -> "Codec":
         return cls(load_database(path), id_overrides)
+
+    @property
+    def db(self) -> "cantools.database.Database":
+        """The cantools database (loaded on first use when the codec was built from a summary)."""
+        if self._db is None:
+            self._db = load_database(self._summary.path)
+        return self._db
+
+    @property
+    def messages(self) -> dict:
+        """cantools ``Message`` per protocol message (test, fault-injection and log-tool paths)."""
+        if self._messages is None:
+            self._messages = {name: self.db.get_message_by_name(name) for name in SCHEMA}
+        return self._messages
+
+    @property
+    def summary(self) -> DbcSummary:
+        return self._summary
 
     # ------------------------------------------------------------------ ids
     def inbound_ids(self) -> list[int]:

@@ -44,6 +44,7 @@ class Progress:
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 nmea_targets: list[str] = (), n2k_log: str | None = None) -> dict:
     from drivers.candump import LogWriter
+    from drivers import codec_cache
     from drivers.candump_fast import iter_columns
     from drivers.firmware_host import replay_columns
     from firmware_py.codec import Codec
@@ -54,10 +55,10 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
     if show:        # the line count only serves the bar (a pass over the whole log)
         with open(in_path, "rb") as fh:
             total = sum(1 for _ in fh)
-    codec = Codec.from_file(None, cfg.ids or None)
-    fw = Firmware(cfg, codec)
+    summary = codec_cache.summary_for(None)      # no cantools import when cached
+    fw = Firmware(cfg, Codec(summary, cfg.ids or None))
     from drivers import outputs as outputs_mod
-    outputs = outputs_mod.build(cfg, lambda: Codec.from_file(None, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
+    outputs = outputs_mod.build(cfg, lambda: Codec(summary, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
     bar = Progress(total, "replay", show)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
