@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, mb in points:
         print(f"{k:10d} frames  RSS {mb:7.1f} MB")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6    # Linux: KiB
-    print(f"{n} frames; peak RSS {peak:.1f} MB; Firmware.output_log {len(fw.output_log)} entries")
+    print(f"{n} frames; peak RSS {peak:.1f} MB")
     return 0
 
 

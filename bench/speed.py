@@ -340,8 +340,8 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     # only IMU-driven outputs: from the firmware's first one (before, outputs come from the tick
     # while it waits for the master) to one IMU period after the emulator's last IMU frame
     recv = np.array(att_recv_ns, dtype=np.int64)
-    if fw.output_log and len(imu_send_ns):
-        first_ns = int((pc0 + (fw.output_log[0][0] - clock._wall0_us) / 1e6 / scale) * 1e9)
+    if fw.first_output_us is not None and len(imu_send_ns):
+        first_ns = int((pc0 + (fw.first_output_us - clock._wall0_us) / 1e6 / scale) * 1e9)
         last_ns = imu_send_ns[-1] + int(1e9 / cfg.rates.imu_hz / scale)
         recv = recv[(recv >= first_ns) & (recv <= last_ns)]
     else:

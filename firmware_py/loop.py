@@ -153,8 +153,9 @@ class Firmware:
         self._last_master: MasterNav | None = None
         self._last_master_rx_us: int | None = None
         self._position: MasterPosition | None = None
-        self._imu_rx_of_output: int | None = None   # arrival time of the newest IMU sample in the last output
-        self.output_log: list[tuple[int, int]] = []  # (send t_us, newest IMU arrival t_us) for latency stats (bounded)
+        # send time of the first IMU-driven output (where a live latency measurement starts);
+        # the host measures the latencies themselves (LiveStats.latencies_us)
+        self.first_output_us: int | None = None
         if calibration is not None:
             try:
                 self._calibration = calmod.validate(calibration)
@@ -231,15 +232,16 @@ class Firmware:
                 self._next_ctr[can_id] = (data[1] + 1) & 0x0F
         if result is None:
             return []
-        if isinstance(result, Rejection):
+        kind = type(result)     # exact types: the codec builds these classes, never subclasses
+        if kind is ImuSample:
+            return self._on_imu(now_us, result)
+        if kind is Rejection:
             self._count(result.reason)
             return []
-        if isinstance(result, ImuSample):
-            return self._on_imu(now_us, result)
-        if isinstance(result, MasterNav):
+        if kind is MasterNav:
             self._on_master(now_us, result)
             return []
-        if isinstance(result, MasterPosition):
+        if kind is MasterPosition:
             self._position = result
             if self.ta is not None:
                 self.ta.on_position(result.lat, result.lon, result.height)
@@ -325,7 +327,8 @@ class Firmware:
         if self.modes.mode is Mode.FAULT and self.ta.healthy:
             self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
         if self.schedule.imu_due(s.tov_us):
-            self._imu_rx_of_output = now_us
+            if self.first_output_us is None:
+                self.first_output_us = now_us
             return self._emit_output(now_us, imu_driven=True)
         return []
 
@@ -507,8 +510,6 @@ class Firmware:
             else:  # never let a NaN reach the bus
                 roll = pitch = heading = 0.0
                 rate = (0.0, 0.0, 0.0)
-        if imu_driven and self._imu_rx_of_output is not None and len(self.output_log) < 200_000:
-            self.output_log.append((now_us, self._imu_rx_of_output))
         heading = heading % (2.0 * math.pi)
         out = SternOutput(tov_us=tov, roll=roll, pitch=pitch, heading=heading, rate_body=rate,
                           mode=self.modes.mode, status=self._status(now_us), att_valid=valid)
