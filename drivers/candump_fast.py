@@ -57,7 +57,10 @@ def _layout(first: str):
 def _decode(text: str, n: int, layout) -> Columns | None:
     """Columns of ``n`` lines of one layout, or None when any line differs from it."""
     (s0, s1), (u0, u1), (c0, c1), (i0, i1), (d0, d1), width = layout
-    raw = text.encode("ascii")
+    try:
+        raw = text.encode("ascii")
+    except UnicodeEncodeError:          # a stream (not a file opened as ASCII) with other text
+        return None
     if len(raw) != n * width:
         return None
     a = np.frombuffer(raw, np.uint8).reshape(n, width)

@@ -66,7 +66,7 @@ def test_a_simulated_log_takes_the_vectorized_path(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("bad", ["(1.000000) can0 12G#00\n", "(1.000000) can0 123#000\n",
                                  "(1.000000) can0 123##00\n", "(1.0000000) can0 123#00\n",
-                                 "(1.000000) can0 abc#00\n"])
+                                 "(1.000000) can0 abc#00\n", "(1.000000) can0 123#0\u0661\n"])
 def test_bad_line_same_error_after_the_same_frames(bad):
     text = _random_log(random.Random(7), 3000)
     # a bad line of the same width as its neighbours, in the second chunk
