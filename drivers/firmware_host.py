@@ -12,12 +12,13 @@ import gc
 import signal
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable
 
 from drivers.pacing import Ticker
 from firmware_py.loop import Firmware
 
 US = 1_000_000
+PROGRESS_EVERY = 20000  # frames between progress calls of a replay
 DRAIN_FRAMES = 16       # frames taken per wakeup after the first (a master set is 5, an IMU set 3)
 
 
@@ -45,27 +46,31 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
     Every frame the firmware sends goes to ``sink(t_us, can_id, data)`` stamped with the log time
     at which it was produced. ``outputs(t_us, frames)`` (e.g. ``drivers.outputs.Outputs``, the
     NMEA ports) gets every batch the firmware returned, empty ones too (they carry the time).
-    Returns the number of inbound frames processed.
+    Returns the number of inbound frames processed. Frames are taken one at a time, each just
+    before it is handed to the firmware (a generator may tell which frame is in hand).
     """
-    return replay_columns(fw, _columns(frames), period_us, sink, progress, outputs)
+    def emit(t: int, outs: list) -> None:
+        for cid, data in outs:
+            sink(t, cid, data)
+        if outputs is not None:
+            outputs(t, outs)
 
-
-PROGRESS_EVERY = 20000      # frames between progress calls
-
-
-def _columns(frames: Iterable, size: int = 2048) -> Iterator[tuple[list, list, list]]:
-    ts: list[int] = []
-    ids: list[int] = []
-    ds: list[bytes] = []
+    next_tick: int | None = None
+    n = 0
     for f in frames:
-        ts.append(f.t_us)
-        ids.append(f.can_id)
-        ds.append(f.data)
-        if len(ts) == size:
-            yield ts, ids, ds
-            ts, ids, ds = [], [], []
-    if ts:
-        yield ts, ids, ds
+        t = f.t_us
+        if next_tick is None:
+            next_tick = tick_grid(t, period_us)
+        while t >= next_tick:
+            emit(next_tick, fw.on_tick(next_tick))
+            next_tick += period_us
+        emit(t, fw.on_frame(t, f.can_id, f.data))
+        n += 1
+        if progress is not None and n % PROGRESS_EVERY == 0:
+            progress(n)
+    if next_tick is not None:  # one last tick flushes pending low-rate outputs
+        emit(next_tick, fw.on_tick(next_tick))
+    return n
 
 
 def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], period_us: int,

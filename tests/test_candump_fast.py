@@ -90,3 +90,29 @@ def test_same_width_line_of_another_shape_is_not_misread():
     # "(10.000000) can 123#.." has the width of "(1.000000) can0 123#..": columns differ
     text = "(1.000000) can0 123#0011\n" * 5 + "(10.000000) can 123#0011\n" + "(2.000000) can0 7FF#\n"
     assert _fast_rows(text) == _rows(text)
+
+
+def test_replay_of_columns_makes_the_calls_replay_of_frames_makes(tmp_path):
+    from drivers.firmware_host import replay, replay_columns
+    from firmware_py.codec import Codec
+    from firmware_py.config import default_config
+    from firmware_py.loop import Firmware
+    from fw_helpers import sim_frames
+
+    _, frames = sim_frames(duration=30.0)      # > 20000 frames: progress is called
+    p = tmp_path / "bus.log"
+    p.write_text("".join(format_line(LogFrame(f.t_us, "can0", f.can_id, f.data)) + "\n" for f in frames))
+    cfg = default_config()
+    period = int(1e6 / cfg.rates.loop_hz)
+    calls = []
+    for run in (lambda fw, sink, prog, outs: replay(fw, candump.read_rx(p), period, sink, prog, outs),
+                lambda fw, sink, prog, outs: replay_columns(fw, candump_fast.iter_columns(p), period, sink,
+                                                            prog, outs)):
+        got = {"sink": [], "progress": [], "outputs": []}
+        n = run(Firmware(cfg, Codec.from_file()), lambda t, c, d: got["sink"].append((t, c, d)),
+                got["progress"].append, lambda t, outs: got["outputs"].append((t, list(outs))))
+        calls.append((n, got))
+    assert calls[0] == calls[1]
+    n, got = calls[0]
+    assert n == len(frames) and got["progress"] == list(range(20000, n + 1, 20000)) and len(got["progress"]) >= 1
+    assert len(got["outputs"]) > n      # one per frame and per tick, empty batches included
