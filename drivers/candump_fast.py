@@ -90,13 +90,14 @@ def _decode(text: str, n: int, layout) -> Columns | None:
     return t_us, can_id, data
 
 
-def _slow(lines: list[str], lineno: int) -> Iterator[Columns]:
-    """The frame-by-frame reader over one chunk; frames before an error are delivered first."""
+def _slow(lines: list[str], lineno: int, skipped: candump.SkippedLines | None) -> Iterator[Columns]:
+    """The frame-by-frame reader over one chunk (skipping and counting bad lines with
+    ``skipped``); frames before an error are delivered first."""
     ts: list[int] = []
     ids: list[int] = []
     ds: list[bytes] = []
     try:
-        for f in candump.iter_lines(lines, lineno, candump.RxFrame):
+        for f in candump.iter_lines(lines, lineno, candump.RxFrame, skipped):
             ts.append(f.t_us)
             ids.append(f.can_id)
             ds.append(f.data)
@@ -108,8 +109,9 @@ def _slow(lines: list[str], lineno: int) -> Iterator[Columns]:
         yield ts, ids, ds
 
 
-def iter_columns_stream(stream: Iterable[str]) -> Iterator[Columns]:
-    """Columns of the frames of an open text stream (as ``candump.iter_lines`` reads it)."""
+def iter_columns_stream(stream: Iterable[str], skipped: candump.SkippedLines | None = None) -> Iterator[Columns]:
+    """Columns of the frames of an open text stream (as ``candump.iter_lines`` reads it, bad
+    lines raising or, with ``skipped``, counted there and skipped)."""
     it = iter(stream)
     lineno = 1
     while True:
@@ -127,15 +129,16 @@ def iter_columns_stream(stream: Iterable[str]) -> Iterator[Columns]:
         if cols is not None:
             yield cols
         else:
-            yield from _slow(lines, lineno)
+            yield from _slow(lines, lineno, skipped)
         lineno += n
 
 
-def iter_columns(path: str | os.PathLike[str] | IO[str]) -> Iterator[Columns]:
+def iter_columns(path: str | os.PathLike[str] | IO[str],
+                 skipped: candump.SkippedLines | None = None) -> Iterator[Columns]:
     """Columns of a candump -L log (a path, opened as ``candump.read_rx`` opens it, or a stream)."""
     if isinstance(path, (str, os.PathLike)):
-        with open(path, "r", encoding="ascii", newline=None) as fh:
-            yield from iter_columns_stream(fh)
+        with open(path, "r", encoding="ascii", errors=candump._ERRORS, newline=None) as fh:
+            yield from iter_columns_stream(fh, skipped)
     else:
-        yield from iter_columns_stream(path)
+        yield from iter_columns_stream(path, skipped)
 

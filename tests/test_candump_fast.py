@@ -57,7 +57,7 @@ def test_a_simulated_log_takes_the_vectorized_path(tmp_path, monkeypatch):
     text = _random_log(random.Random(1), 3 * candump_fast.CHUNK_LINES)
     slow = []
     orig = candump_fast._slow
-    monkeypatch.setattr(candump_fast, "_slow", lambda lines, n: slow.append(n) or orig(lines, n))
+    monkeypatch.setattr(candump_fast, "_slow", lambda lines, n, sk: slow.append(n) or orig(lines, n, sk))
     p = tmp_path / "bus.log"
     p.write_text(text)
     assert [r for c in candump_fast.iter_columns(p) for r in zip(*c)] == _rows(text)
@@ -84,6 +84,19 @@ def test_bad_line_same_error_after_the_same_frames(bad):
     assert str(fast_err.value) == str(slow_err.value)
     assert "line 2501" in str(fast_err.value)
     assert got_rows == want_rows and len(got_rows) == 2500
+
+
+def test_lenient_reading_skips_and_counts_the_same_lines():
+    lines = _random_log(random.Random(5), 5000, 97).splitlines(keepends=True)
+    for k in (10, 2500, 2501, 4000):
+        lines[k] = lines[k][: len(lines[k]) // 2] + "\n"          # cut lines
+    lines[3000] = "(1.000000) can0 1\udcff3#00\n"               # a non-ASCII byte (surrogateescape)
+    text = "".join(lines)
+    sk_fast, sk_slow = candump.SkippedLines(), candump.SkippedLines()
+    fast = [r for c in candump_fast.iter_columns(io.StringIO(text), sk_fast) for r in zip(*c)]
+    slow = [(f.t_us, f.can_id, f.data) for f in candump.read_rx(io.StringIO(text), sk_slow)]
+    assert fast == slow and sk_fast.count == sk_slow.count >= 4
+    assert [e.lineno for e in sk_fast.first] == [e.lineno for e in sk_slow.first]
 
 
 def test_same_width_line_of_another_shape_is_not_misread():

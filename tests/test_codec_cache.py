@@ -76,12 +76,16 @@ def test_no_writable_cache_still_gives_the_codec(tmp_path, monkeypatch):
     assert codec_cache.codec().ids == Codec.from_file().ids
 
 
-def test_replay_with_a_warm_cache_imports_no_cantools(cache):
+def test_replay_with_a_warm_cache_imports_no_cantools(cache, tmp_path):
+    from drivers.candump import LogFrame, format_line
+    from fw_helpers import sim_frames
+
+    _, frames = sim_frames(duration=3.0)
+    log = tmp_path / "in.log"
+    log.write_text("".join(format_line(LogFrame(f.t_us, "can0", f.can_id, f.data)) + "\n" for f in frames))
     codec_cache.codec()
     code = ("import sys; from tools.configtool import load; from tools.replay import replay_file; "
-            f"import tempfile, os; d = tempfile.mkdtemp(); log = os.path.join(d, 'in.log'); "
-            "open(log, 'w').write('(1.000000) can0 0A0#0011223344556677\\n'); "
-            "replay_file(log, os.path.join(d, 'out.log'), load(None), progress=False); "
-            "print('cantools' in sys.modules)")
+            f"r = replay_file({str(log)!r}, {str(tmp_path / 'out.log')!r}, load(None), progress=False); "
+            "print(r['firmware'].stats.imu_samples > 0, 'cantools' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "True False"

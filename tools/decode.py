@@ -8,8 +8,9 @@ the file. Only frames that pass the receive checks are written: E2E CRC, alive c
 repeated) and DBC [min|max]. Frames that fail go to ``DIR/rejected.csv`` with the reason,
 ``DIR/decode_summary.txt`` holds the per-message counts (also printed).
 
-The checks are the firmware codec's (``firmware_py.codec.Codec.decode``), so the counts here are
-what the unit itself would count for the same traffic.
+The checks are the firmware's own (its replay guard, ``firmware_py.inbound.ReplayGuard``, then
+its codec, ``firmware_py.codec.Codec.decode``), so the counts here are what the unit itself counts
+for the same traffic (tests/test_inbound.py compares them over hostile traffic).
 """
 from __future__ import annotations
 
@@ -22,6 +23,8 @@ from typing import IO, Callable, Iterable
 
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Reject
+from firmware_py.inbound import ReplayGuard
+from tools.args import Parser, warn_skipped
 
 TIME_COLUMN = "log_time_s"
 REJECTED_FILE = "rejected.csv"
@@ -140,27 +143,61 @@ class _MessageWriter:
 
 
 def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
-               progress: Callable[[int], None] | None = None, progress_every: int = 20000) -> DecodeStats:
+               progress: Callable[[int], None] | None = None, progress_every: int = 20000,
+               inputs: Iterable[str | Path] = (), require_frames: bool = False) -> DecodeStats:
     """Decode candump frames (``drivers.candump.LogFrame`` iterable) into ``outdir``.
 
-    Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; the
-    files written so far are closed."""
-    codec = codec or Codec.from_file()
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    Raises ``drivers.candump.CandumpFormatError`` (with the line number) on a bad log line; no
+    file is written then (every file goes under its final name only at the end, and none may be
+    one of ``inputs``)."""
+    from drivers.outfiles import OutputFiles
+    with OutputFiles(inputs=inputs) as outs:
+        stats = _decode_log(frames, Path(outdir), codec or Codec.from_file(), progress, progress_every, outs)
+        if stats.lines == 0 and require_frames:
+            raise EmptyLogError("no frames in the log; nothing written")
+    return stats
+
+
+class EmptyLogError(ValueError):
+    """A log without a single frame: decoding it would only write empty CSVs."""
+
+
+def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_every: int, outs) -> DecodeStats:
     stats = DecodeStats()
     names = {can_id: codec.name_of(can_id) for can_id in codec.ids.values()}
     for name, can_id in codec.ids.items():
         stats.per_message[name] = MessageCounts(name, can_id)
     stats.per_message = dict(sorted(stats.per_message.items(), key=lambda kv: kv[1].can_id))
-    writers = {name: _MessageWriter(out / f"{name}.csv", codec, name) for name in stats.per_message}
+    writers = {name: _MessageWriter(outs.path(out / f"{name}.csv"), codec, name) for name in stats.per_message}
     from firmware_py.codec import SETS
     set_of = {m: s for s, members in SETS.items() for m in members}
     stats.incomplete_sets = {s: 0 for s in SETS}
     lost_before = dict(codec.stats.lost_frames)
-    rej_fh = open(out / REJECTED_FILE, "w", newline="", encoding="ascii")
+    rej_fh = open(outs.path(out / REJECTED_FILE), "w", newline="", encoding="ascii")
     rej = csv.writer(rej_fh, lineterminator="\n")
     rej.writerow([TIME_COLUMN, "can_id", "message", "reason", "detail", "data"])
+    # the unit's own replay guard in front of the codec: the counts are the unit's
+    guard = ReplayGuard(codec)
+
+    def reject(t: int, can_id: int, data: bytes, reason: str, detail: str) -> None:
+        name = names[can_id]
+        counts = stats.per_message[name]
+        counts.rejected[reason] = counts.rejected.get(reason, 0) + 1
+        rej.writerow([f"{t // 1_000_000}.{t % 1_000_000:06d}", f"{can_id:#05x}", name, reason,
+                      detail, data.hex().upper()])
+
+    def one(t: int, can_id: int, data: bytes) -> None:
+        r = codec.decode(can_id, data)
+        if isinstance(r, Rejection) and r.reason in FRAME_REJECTS:
+            reject(t, can_id, data, r.reason.name, r.detail)
+            return
+        guard.accepted(t, can_id, data)
+        name = names[can_id]
+        if isinstance(r, Rejection):    # INCOMPLETE: an earlier set of this frame's set
+            stats.incomplete_sets[set_of[name]] += 1
+        stats.per_message[name].written += 1
+        writers[name].write(t, codec.decode_signals(can_id, data).values())
+
     n = 0
     try:
         for f in frames:
@@ -181,19 +218,16 @@ def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
             if name is None:
                 stats.unknown_ids[f.can_id] = stats.unknown_ids.get(f.can_id, 0) + 1
                 continue
-            counts = stats.per_message[name]
-            counts.frames += 1
-            r = codec.decode(f.can_id, f.data)
-            if isinstance(r, Rejection) and r.reason in FRAME_REJECTS:
-                reason = r.reason.name
-                counts.rejected[reason] = counts.rejected.get(reason, 0) + 1
-                rej.writerow([f"{t // 1_000_000}.{t % 1_000_000:06d}", f"{f.can_id:#05x}", name, reason,
-                              r.detail, f.data.hex().upper()])
+            stats.per_message[name].frames += 1
+            admitted = guard.admit(t, f.can_id, f.data)
+            if admitted is None:
+                one(t, f.can_id, f.data)
                 continue
-            if isinstance(r, Rejection):    # INCOMPLETE: an earlier set of this frame's set
-                stats.incomplete_sets[set_of[name]] += 1
-            counts.written += 1
-            writers[name].write(t, codec.decode_signals(f.can_id, f.data).values())
+            for rt, rid, rdata in guard.drain_replays():
+                reject(rt, rid, rdata, Reject.COUNTER.name, "replay: repeats a frame accepted "
+                       "recently, out of its set's counter sequence or time of validity")
+            for ft, fid, fdata in admitted:
+                one(ft, fid, fdata)
     finally:
         for w in writers.values():
             w.close()
@@ -201,7 +235,7 @@ def decode_log(frames: Iterable, outdir: str | Path, codec: Codec | None = None,
         stats.lines = n
     for name, c in stats.per_message.items():
         c.lost = codec.stats.lost_frames.get(name, 0) - lost_before.get(name, 0)
-    (out / SUMMARY_FILE).write_text(stats.table() + "\n", encoding="ascii")
+    outs.path(out / SUMMARY_FILE).write_text(stats.table() + "\n", encoding="ascii")
     return stats
 
 
@@ -211,16 +245,18 @@ def count_lines(path: str | Path) -> int:
 
 
 def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="shipatt decode", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="shipatt decode", description=__doc__)
     ap.add_argument("log", help="candump -L log (inbound, outbound or both)")
     ap.add_argument("-o", "--output", required=True, help="directory for the CSV files")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
-    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
+    ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar (default: only on a terminal)")
+    from drivers.candump import add_strict_option
+    add_strict_option(ap)
     args = ap.parse_args(argv)
     stdout = stdout or sys.stdout
 
-    from drivers.candump import CandumpFormatError, read_log
+    from drivers.candump import CandumpFormatError, log_reader_for, read_log
+    from drivers.outfiles import OutputError
     from tools.replay import Progress
 
     if not Path(args.log).is_file():
@@ -233,14 +269,23 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         return 2
     bar = Progress(count_lines(args.log), "decode", args.progress)
     try:
-        stats = decode_log(read_log(args.log), args.output, codec, progress=bar)
+        skipped = log_reader_for(args.strict)
+        stats = decode_log(read_log(args.log, skipped), args.output, codec, progress=bar, inputs=[args.log, args.dbc],
+                           require_frames=True)
     except CandumpFormatError as exc:
         print(f"shipatt decode: {args.log}: {exc}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"shipatt decode: {exc}", file=sys.stderr)
+        return 2
+    except EmptyLogError as exc:
+        print(f"shipatt decode: {args.log}: {exc}{skipped.why_empty() if skipped else ''}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     bar.done(stats.lines)
+    warn_skipped("shipatt decode", skipped, args.log)
     print(stats.table(), file=stdout)
     print(f"CSV files in {args.output}", file=stdout)
     return 0
