@@ -50,7 +50,8 @@ def cosimulate(scenario, seed: int, cfg=None, realtime: bool = False, progress=N
     from firmware_py.config import default_config
     from firmware_py.loop import Firmware
     from tools.listen import Receiver
-    from tools.sim.run import inbound_frames, simulate
+    from tools.sim.simulation import simulate
+    from tools.sim.transport import inbound_frames
 
     cfg = cfg or default_config()
     db = load_database()      # strict, as Codec.from_file
@@ -187,7 +188,7 @@ def plot(result: CosimResult, arrays, err, path: Path, converge_s: float) -> Pat
 def main(argv: list[str] | None = None) -> int:
     from firmware_py.config import AlignmentSection
     from tools.sim.scenarios import SCENARIOS
-    from tools.sim.sensors import IMU_GRADES
+    from firmware_py.imu_model import IMU_GRADES     # the firmware's grades (the simulator has each)
     default_grade = AlignmentSection().imu_grade      # the firmware's default: one place
     ap = Parser(prog="shipatt demo", description=__doc__)
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",

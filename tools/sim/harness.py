@@ -1,6 +1,8 @@
-"""Shared helpers: run the firmware on simulated frames and compare with truth; hostile traffic.
+"""Test and benchmark harness: run the firmware on simulated frames and compare with truth;
+hostile traffic.
 
-Used by the robustness tests and by ``bench/robustness*.py`` (which put ``tests/`` on the path).
+Used by the tests and by ``bench/robustness*.py`` (an importable module, so that bench/ needs
+nothing from tests/).
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ from firmware_py.frames import Reject
 from firmware_py.loop import Firmware
 from tools.evaluate import attitude_errors
 from tools.listen import Receiver
-from tools.sim.run import inbound_frames, simulate
+from tools.sim.simulation import simulate
+from tools.sim.transport import inbound_frames
 from tools.sim.scenarios import get_scenario
 
 DEG = math.pi / 180
