@@ -110,7 +110,7 @@ def test_replay_of_columns_makes_the_calls_replay_of_frames_makes(tmp_path):
     from firmware_py.codec import Codec
     from firmware_py.config import default_config
     from firmware_py.loop import Firmware
-    from fw_helpers import sim_frames
+    from tools.sim.harness import sim_frames
 
     _, frames = sim_frames(duration=30.0)      # > 20000 frames: progress is called
     p = tmp_path / "bus.log"

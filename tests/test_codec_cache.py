@@ -78,7 +78,7 @@ def test_no_writable_cache_still_gives_the_codec(tmp_path, monkeypatch):
 
 def test_replay_with_a_warm_cache_imports_no_cantools(cache, tmp_path):
     from drivers.candump import LogFrame, format_line
-    from fw_helpers import sim_frames
+    from tools.sim.harness import sim_frames
 
     _, frames = sim_frames(duration=3.0)
     log = tmp_path / "in.log"
