@@ -8,6 +8,7 @@ The firmware never reads a clock; the host decides what "now" is:
 """
 from __future__ import annotations
 
+import gc
 import signal
 import time
 from dataclasses import dataclass, field
@@ -17,6 +18,8 @@ from drivers.pacing import Ticker
 from firmware_py.loop import Firmware
 
 US = 1_000_000
+PROGRESS_EVERY = 20000  # frames between progress calls of a replay
+DRAIN_FRAMES = 16       # frames taken per wakeup after the first (a master set is 5, an IMU set 3)
 
 
 class ShipClock:
@@ -43,7 +46,8 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
     Every frame the firmware sends goes to ``sink(t_us, can_id, data)`` stamped with the log time
     at which it was produced. ``outputs(t_us, frames)`` (e.g. ``drivers.outputs.Outputs``, the
     NMEA ports) gets every batch the firmware returned, empty ones too (they carry the time).
-    Returns the number of inbound frames processed.
+    Returns the number of inbound frames processed. Frames are taken one at a time, each just
+    before it is handed to the firmware (a generator may tell which frame is in hand).
     """
     def emit(t: int, outs: list) -> None:
         for cid, data in outs:
@@ -62,10 +66,48 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
             next_tick += period_us
         emit(t, fw.on_frame(t, f.can_id, f.data))
         n += 1
-        if progress is not None and n % 20000 == 0:
+        if progress is not None and n % PROGRESS_EVERY == 0:
             progress(n)
     if next_tick is not None:  # one last tick flushes pending low-rate outputs
         emit(next_tick, fw.on_tick(next_tick))
+    return n
+
+
+def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], period_us: int,
+                   sink: Callable[[int, int, bytes], None], progress: Callable[[int], None] | None = None,
+                   outputs: Callable[[int, list], None] | None = None) -> int:
+    """:func:`replay` over chunks of columns ``(t_us, can_id, data)`` (``drivers.candump_fast``):
+    the same calls in the same order, without a frame object per line."""
+    on_frame, on_tick = fw.on_frame, fw.on_tick
+    next_tick: int | None = None
+    n = 0
+    for ts, ids, ds in chunks:
+        if next_tick is None and ts:
+            next_tick = tick_grid(ts[0], period_us)
+        for t, cid, data in zip(ts, ids, ds):
+            while t >= next_tick:
+                outs = on_tick(next_tick)
+                for c, d in outs:
+                    sink(next_tick, c, d)
+                if outputs is not None:
+                    outputs(next_tick, outs)
+                next_tick += period_us
+            outs = on_frame(t, cid, data)
+            if outs:
+                for c, d in outs:
+                    sink(t, c, d)
+            if outputs is not None:
+                outputs(t, outs)
+        if progress is not None:
+            for k in range(n - n % PROGRESS_EVERY + PROGRESS_EVERY, n + len(ts) + 1, PROGRESS_EVERY):
+                progress(k)
+        n += len(ts)
+    if next_tick is not None:  # one last tick flushes pending low-rate outputs
+        outs = on_tick(next_tick)
+        for c, d in outs:
+            sink(next_tick, c, d)
+        if outputs is not None:
+            outputs(next_tick, outs)
     return n
 
 
@@ -168,6 +210,10 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     window_max_ns = 0          # longest processing burst in the current one-second window
     watch = BusWatch()
     next_save_ns = t0 + int(save_interval_s * 1e9)
+    poll = getattr(port, "poll", None)
+    # everything built so far (codec, filter, configuration) lives as long as the loop: out of
+    # the collector's sight, so a full collection does not walk it (a p99 latency spike)
+    gc.freeze()
     while not stop.stop:
         deadline = ticker.next_deadline_ns()
         if end_ns is not None and deadline > end_ns:
@@ -179,20 +225,24 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             frame = port.recv(remaining / 1e9)
             if frame is None:
                 continue
-            b0 = mono()
-            _rx_us, can_id, data = frame
-            now = clock.now_us()
-            outs = fw.on_frame(now, can_id, data)
-            for cid, d in outs:
-                port.send(cid, d)
-            b1 = mono()
-            if outs and len(stats.latencies_us) < keep_latency:
-                stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
-            if outputs is not None:
-                outputs(now, outs)
+            # one wakeup per burst: the frames already waiting (the rest of an IMU or master
+            # set) are taken without blocking, up to DRAIN_FRAMES so a tick is never held long
+            batch = [frame] + poll(DRAIN_FRAMES) if poll is not None else (frame,)
+            for _rx_us, can_id, data in batch:
+                b0 = mono()
+                now = clock.now_us()
+                outs = fw.on_frame(now, can_id, data)
+                for cid, d in outs:
+                    port.send(cid, d)
                 b1 = mono()
-            window_busy += (b1 - b0) / 1e9
-            window_max_ns = max(window_max_ns, b1 - b0)
+                if outs and len(stats.latencies_us) < keep_latency:
+                    stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
+                if outputs is not None:
+                    outputs(now, outs)
+                    b1 = mono()
+                window_busy += (b1 - b0) / 1e9
+                if b1 - b0 > window_max_ns:
+                    window_max_ns = b1 - b0
         lateness = ticker.arrive()
         if len(stats.tick_jitter_us) < keep_latency:
             stats.tick_jitter_us.append(lateness // 1000)
@@ -229,6 +279,7 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             after_tick()
     if save_calibration is not None:
         _save(fw, save_calibration)
+    gc.unfreeze()
     return stats
 
 

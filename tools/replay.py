@@ -6,9 +6,11 @@ the log time at which it was produced. Two replays of one log give identical out
 from __future__ import annotations
 
 import argparse
+import operator
 import sys
 import time
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from tools.args import Parser, warn_skipped
 
@@ -67,33 +69,58 @@ class LogCheck:
             yield f
         self.frames = n
 
+    def counted_columns(self, chunks):
+        """As :meth:`counted`, over ``(t_us, can_id, data)`` column chunks (drivers.candump_fast)."""
+        prev = -1
+        n = 0
+        for cols in chunks:
+            ts = cols[0]
+            if ts and (ts[0] < prev or not all(map(operator.le, ts, islice(ts, 1, None)))):
+                for k, t in enumerate(ts, n + 1):      # rare: find them frame by frame
+                    if t < prev:
+                        self.backwards += 1
+                        if self.first_backwards is None:
+                            self.first_backwards = k
+                    prev = t
+            elif ts:
+                prev = ts[-1]
+            n += len(ts)
+            yield cols
+        self.frames = n
+
 
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 nmea_targets: list[str] = (), n2k_log: str | None = None, strict: bool = True) -> dict:
-    from drivers.candump import LogWriter, log_reader_for, read_rx
-    from drivers.firmware_host import replay
+    from drivers import codec_cache
+    from drivers.candump import LogWriter, log_reader_for
+    from drivers.candump_fast import iter_columns
+    from drivers.firmware_host import replay_columns
     from drivers.outfiles import OutputFiles
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
 
-    with open(in_path, "rb") as fh:
-        total = sum(1 for _ in fh)
-    codec = Codec.from_file(None, cfg.ids or None)
-    fw = Firmware(cfg, codec)
+    show = sys.stderr.isatty() if progress is None else progress
+    total = 0
+    if show:        # the line count only serves the bar (a pass over the whole log)
+        with open(in_path, "rb") as fh:
+            total = sum(1 for _ in fh)
+    summary = codec_cache.summary_for(None)      # no cantools import when cached
+    fw = Firmware(cfg, Codec(summary, cfg.ids or None))
     from drivers import outputs as outputs_mod
-    outputs = outputs_mod.build(cfg, lambda: Codec.from_file(None, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
-    bar = Progress(total, "replay", progress)
+    outputs = outputs_mod.build(cfg, lambda: Codec(summary, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
+    bar = Progress(total, "replay", show)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
     c0 = time.process_time()    # CPU time too: on a shared machine it varies less than wall time
     channel = "can0"
     skipped = log_reader_for(strict)
     check = LogCheck()
-    frames = check.counted(read_rx(in_path, skipped))
+    chunks = check.counted_columns(iter_columns(in_path, skipped))
     try:
         with OutputFiles(inputs=[in_path]) as outs, \
                 LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
-            n = replay(fw, frames, period_us, out.write, progress=bar, outputs=outputs or None)
+            n = replay_columns(fw, chunks, period_us, out.write, progress=bar if show else None,
+                               outputs=outputs or None)
             if check.frames == 0:
                 raise ReplayInputError(f"{in_path}: no frames in the log{skipped.why_empty() if skipped else ''}; "
                                        "nothing written")
