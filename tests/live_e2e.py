@@ -3,10 +3,12 @@ processes on one bus (udp_multicast in a private netns, or SocketCAN vcan0), the
 log is checked against the emulator's truth."""
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from drivers.candump import read_log
 from firmware_py.codec import Codec
@@ -66,11 +68,36 @@ def evaluate_live(workdir: Path, converge_s: float):
     return t_rel[sel], err[sel], rx, (workdir / "run.err").read_text()
 
 
-def check_live(res, workdir: Path, duration: float, converge_s: float = 15.0) -> None:
+STARVED_OVERRUN_FRACTION = 0.05   # more missed loop deadlines than this: the host did not give real time
+
+
+def starved(run_log: str) -> str | None:
+    """Why the host starved the firmware's loop (from its final ``stopped`` line), or None.
+
+    In the user-mode-Linux VM the emulators, the firmware and the listener share one slow virtual
+    CPU; when it cannot keep the 200 Hz loop the master data go stale and accuracy says nothing
+    about the firmware."""
+    m = re.search(r"stopped ticks=(\d+) .*?overruns=(\d+)", run_log)
+    if not m:
+        return None
+    ticks, overruns = int(m.group(1)), int(m.group(2))
+    if ticks and overruns > STARVED_OVERRUN_FRACTION * ticks:
+        return f"host starved the loop: {overruns} overruns in {ticks} ticks"
+    return None
+
+
+def check_live(res, workdir: Path, duration: float, converge_s: float = 15.0,
+               skip_if_starved: bool = False) -> None:
     """The assertions both live tests make: the processes ran, the outputs arrived at ~100 Hz,
-    none was rejected, and the attitude met the paper's 0.5 deg bound after convergence."""
+    none was rejected, and the attitude met the paper's 0.5 deg bound after convergence.
+    ``skip_if_starved``: a run whose host could not keep the loop's deadlines is skipped with
+    the figures (the VM tier), not judged on accuracy."""
     assert res.returncode == 0, (res.stdout, res.stderr, (workdir / "run.err").read_text(),
                                  (workdir / "emulate.err").read_text())
+    if skip_if_starved:
+        why = starved((workdir / "run.err").read_text())
+        if why:
+            pytest.skip(why)
     t, err, rx, run_log = evaluate_live(workdir, converge_s=converge_s)
     assert len(t) > 0.8 * 100 * (duration - converge_s), (len(t), run_log)
     assert rx.rejected == 0

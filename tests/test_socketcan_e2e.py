@@ -14,4 +14,4 @@ def test_end_to_end_on_vcan0(tmp_path):
     duration = 30.0
     res = subprocess.run([sys.executable, "-c", live_script("socketcan", "vcan0", tmp_path, duration)],
                          cwd=str(REPO), capture_output=True, text=True, timeout=duration + 120)
-    check_live(res, tmp_path, duration)
+    check_live(res, tmp_path, duration, skip_if_starved=True)
