@@ -13,9 +13,6 @@ from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.sim.sensors import IMU_GRADES, SENSOR_MODELS
 from tools.sim.simulation import simulate
 from tools.sim.writers import write_outputs
-# the simulator's names as importers on branches in flight spell them; new code imports the parts
-from tools.sim.transport import inbound_frames  # noqa: F401
-from tools.sim.writers import TRUTH_COLUMNS, write_truth  # noqa: F401
 
 
 def load_scenario(arg: str) -> tuple[Scenario, int | None]:
