@@ -63,6 +63,7 @@ import numpy as np
 from . import calibration as calmod
 from . import kalman
 from . import measurements as meas
+from . import observability as obs
 from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # noqa: F401 (re-exported)
                                AlignmentConfig)
 from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
@@ -187,6 +188,7 @@ class TransferAlignment:
     def _reset_filter(self) -> None:
         cfg = self.cfg
         P0 = self._initial_P()
+        self._p0_start = (np.diag(P0).copy(), self._t_filter)     # the observability's reference
         x0 = np.zeros(self.layout.n)
         if cfg.filter == "robust":
             self.kf = kalman.make_filter("robust", x0, P0, b=cfg.sage_husa_b, r_floor=cfg.r_floor,
@@ -497,6 +499,14 @@ class TransferAlignment:
         """1-sigma per named state block (for tools and tests)."""
         d = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
         return {b.name: tuple(float(v) for v in d[s]) for b, s in self.layout.blocks}
+
+    def uncertainty(self) -> dict:
+        """1-sigma and prior variance left of the reported parameter blocks (firmware_py/observability.py)."""
+        if self.kf is None:
+            return obs.prior_uncertainty(self.cfg)
+        p0, t0 = self._p0_start
+        return obs.filter_uncertainty(self.cfg, self.layout, self.kf.P, p0, np.diag(self.model.F0),
+                                      np.diag(self.model.Qc), (self._t_filter - t0) * 1e-6, self.errors.q_ms)
 
     def stern_state(self):
         """(q_nb, v_enu) of the corrected stern solution at the last IMU sample."""

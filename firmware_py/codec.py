@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, Callable
 from . import e2e
 from .codec_gen import (FULL_CIRCLE_DEG, UNIT_TO_SI, SignalLayout, make_packer, make_physical_unpacker,  # noqa: F401
                         make_unpacker, signal_layout)
-from .frames import Diagnostics, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy, SternOutput
+from .frames import Diagnostics, DiagSigma, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy, SternOutput
 # SCHEMA (each message's data signals, in the generated code's order) and SETS come from the
 # signal-name-keyed set specifications
 from .set_specs import ERRORS_A, ERRORS_B, SCHEMA, SETS, compile_sets  # noqa: F401 (re-exported)
@@ -39,7 +39,7 @@ FRAME_LEN = e2e.FRAME_LEN
 DATA_ID_ATTRIBUTE = "E2E_DataID"
 
 INBOUND_SETS = ("IMU", "MASTER", "MASTER_POS")
-OUTBOUND_SETS = ("STERN_OUTPUT", "STERN_ACCURACY", "DIAG")
+OUTBOUND_SETS = ("STERN_OUTPUT", "STERN_ACCURACY", "DIAG", "DIAG_SIGMA")
 
 # Signals whose encoder wraps instead of saturating: headings are modulo 360 deg (codec_gen).
 WRAPPING = frozenset({("STERN_ATTITUDE", "HEADING"), ("MASTER_HEADING", "HEADING")})
@@ -300,6 +300,10 @@ class Codec:
 
     def encode_diagnostics(self, d: Diagnostics) -> list[tuple[int, bytes]]:
         return self._frames("DIAG", _ENCODERS["DIAG"](d))
+
+    def encode_diag_sigma(self, d: DiagSigma) -> list[tuple[int, bytes]]:
+        """The v1.1 DIAG_SIGMA set (sigmas of the estimates, observability)."""
+        return self._frames("DIAG_SIGMA", _ENCODERS["DIAG_SIGMA"](d))
 
     def encode_signals(self, name: str, signals: dict[str, float], counter: int | None = None) -> tuple[int, bytes]:
         """Encode one message from DBC physical values through cantools, without range checks

@@ -1,4 +1,5 @@
-"""The DIAG_* data set from the engine's estimates and the loop's counters.
+"""The DIAG_* data sets: DIAG from the engine's estimates and the loop's counters, DIAG_SIGMA
+(protocol v1.1) from the engine's uncertainty (firmware_py/observability.py).
 
 Diagnostics must always encode: a NaN (or, with the literal `paper` filter, a negative adapted R,
 whose dB value is NaN) becomes a neutral value instead of an exception.
@@ -8,7 +9,8 @@ from __future__ import annotations
 import math
 
 from .alignment_types import Estimates
-from .frames import Diagnostics
+from .frames import Diagnostics, DiagSigma
+from .observability import REPORTED, BlockUncertainty
 
 
 def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alignment_section) -> Diagnostics:
@@ -33,6 +35,30 @@ def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alig
                        overruns=h.overruns, late_ticks=h.late_ticks, loop_load=h.loop_load,
                        max_tick_time=h.max_tick_time, time_delay=_finite(e.delay), frame_errors=errors,
                        lost_frames=lost_frames)
+
+
+def build_diag_sigma(u: dict[str, BlockUncertainty] | None) -> DiagSigma:
+    """``u``: the engine's :meth:`~firmware_py.alignment.TransferAlignment.uncertainty` (None
+    before an alignment started: nothing is known yet, every sigma is sent saturated, "at least
+    that", and the whole prior is left)."""
+    if u is None:
+        unknown = (UNKNOWN_SIGMA,) * 3
+        return DiagSigma(unknown, unknown, unknown, unknown, (1.0, 1.0), 1.0)
+    sig = {field: _sigma3(u[block].sigma) for block, field in REPORTED.items()}
+    nabla, eps = u["nabla"].left, u["eps"].left
+    return DiagSigma(**sig, accel_bias_left=(_left(nabla[0]), _left(nabla[1])), gyro_bias_z_left=_left(eps[2]))
+
+
+# a sigma larger than every DIAG_*_SIGMA range: the encoder saturates it ("at least that")
+UNKNOWN_SIGMA = 1e6
+
+
+def _sigma3(v) -> tuple[float, float, float]:
+    return tuple(x if math.isfinite(x) else UNKNOWN_SIGMA for x in v)
+
+
+def _left(r: float) -> float:
+    return r if math.isfinite(r) else 1.0
 
 
 def _finite(x: float, default: float = 0.0) -> float:

@@ -158,3 +158,18 @@ class Diagnostics:
     time_delay: float = 0.0                             # s, estimated master-to-stern data delay
     frame_errors: dict[Reject, int] = field(default_factory=_no_errors)
     lost_frames: int = 0                                # frames lost (alive counter skips), cumulative
+
+
+@dataclass(slots=True)
+class DiagSigma:
+    """What the filter knows about its estimates (DIAG_*_SIGMA, DIAG_OBSERVABILITY; protocol v1.1).
+
+    1-sigma of the DIAG estimates in their units and frames, and the observability: the fraction of
+    a state's prior variance still left (``P / P_prior``, ratio; 1 = nothing learned). A block the
+    configuration does not estimate carries its configured prior sigma and 1.0 left."""
+    gyro_bias: tuple[float, float, float] = ZERO3       # rad/s, stern body RFU
+    accel_bias: tuple[float, float, float] = ZERO3      # m/s^2, stern body RFU
+    lever_arm: tuple[float, float, float] = ZERO3       # m, master body RFU
+    mounting: tuple[float, float, float] = ZERO3        # rad (roll, pitch, heading)
+    accel_bias_left: tuple[float, float] = (1.0, 1.0)   # accelerometer bias x, y: roll, pitch against it
+    gyro_bias_z_left: float = 1.0                       # gyro bias z: heading against it

@@ -34,7 +34,7 @@ from .config import FirmwareConfig
 from .inbound import ReplayGuard
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
-from .diagnostics import build_diagnostics
+from .diagnostics import build_diag_sigma, build_diagnostics
 from .grade_id import GradeIdentifier
 from .imu_gate import ImuGate
 from .imu_model import ADAPTIVE_GRADE
@@ -258,6 +258,7 @@ class Firmware:
                     and self.integrity.converged(self.ta)):       # learned values worth keeping
                 self._good_cal = self.ta.calibration()
             out += self.codec.encode_diagnostics(self._diagnostics())
+            out += self.codec.encode_diag_sigma(build_diag_sigma(self.ta.uncertainty() if self.ta is not None else None))
         return out
 
     def ship_time(self, now_us: int) -> int:

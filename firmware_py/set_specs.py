@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from .frames import (Diagnostics, ImuSample, Integrity, MasterMode, MasterNav, MasterPosition, Mode,
+from .frames import (Diagnostics, DiagSigma, ImuSample, Integrity, MasterMode, MasterNav, MasterPosition, Mode,
                      Reject, SternAccuracy, SternOutput, SternStatus)
 
 _STATUS = tuple(SternStatus)        # STATUS_* signal i is SternStatus bit i
@@ -97,6 +97,16 @@ ENCODE: dict[str, dict] = {
         "DIAG_FRAME_ERRORS_B": {**{f"ERR_{r.name}": f"err.get(Reject.{r.name}, 0)" for r in ERRORS_B},
                                 "ERR_LOST": "o.lost_frames"},
     },
+    # protocol v1.1: a set of its own, so a v1.0 log's DIAG sets still complete
+    "DIAG_SIGMA": {
+        "DIAG_GYRO_BIAS_SIGMA": {f"GYRO_BIAS_SIGMA_{a}": f"o.gyro_bias[{i}]" for i, a in enumerate("XYZ")},
+        "DIAG_ACCEL_BIAS_SIGMA": {f"ACC_BIAS_SIGMA_{a}": f"o.accel_bias[{i}]" for i, a in enumerate("XYZ")},
+        "DIAG_LEVER_ARM_SIGMA": {f"LEVER_ARM_SIGMA_{a}": f"o.lever_arm[{i}]" for i, a in enumerate("XYZ")},
+        "DIAG_MOUNTING_SIGMA": {f"MOUNT_{a}_SIGMA": f"o.mounting[{i}]" for i, a in enumerate(("ROLL", "PITCH", "HEADING"))},
+        "DIAG_OBSERVABILITY": {"ACC_BIAS_X_VAR_LEFT": "o.accel_bias_left[0]",
+                               "ACC_BIAS_Y_VAR_LEFT": "o.accel_bias_left[1]",
+                               "GYRO_BIAS_Z_VAR_LEFT": "o.gyro_bias_z_left"},
+    },
 }
 
 # set -> expression building the typed value from the signals (locals named like them); `self`
@@ -118,6 +128,11 @@ BUILD: dict[str, str] = {
             "NIS_VEL, NIS_ATT, 10.0 ** (R_RATIO_VEL_DB / 10.0), 10.0 ** (R_RATIO_ATT_DB / 10.0), "
             "REJECTED_UPDATES, OVERRUNS, LATE_TICKS, LOOP_LOAD, MAX_TICK_TIME, TIME_DELAY, {"
             + ", ".join(f"Reject.{r.name}: ERR_{r.name}" for r in ERRORS_A + ERRORS_B) + "}, ERR_LOST)",
+    "DIAG_SIGMA": "DiagSigma((GYRO_BIAS_SIGMA_X, GYRO_BIAS_SIGMA_Y, GYRO_BIAS_SIGMA_Z), "
+                  "(ACC_BIAS_SIGMA_X, ACC_BIAS_SIGMA_Y, ACC_BIAS_SIGMA_Z), "
+                  "(LEVER_ARM_SIGMA_X, LEVER_ARM_SIGMA_Y, LEVER_ARM_SIGMA_Z), "
+                  "(MOUNT_ROLL_SIGMA, MOUNT_PITCH_SIGMA, MOUNT_HEADING_SIGMA), "
+                  "(ACC_BIAS_X_VAR_LEFT, ACC_BIAS_Y_VAR_LEFT), GYRO_BIAS_Z_VAR_LEFT)",
 }
 
 # Data sets: frames sent together once per epoch with one alive counter value (the set tag).
@@ -129,7 +144,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {m: tuple(sig) for spec in ENCODE.values()
 
 def _scope(ratio_db: Callable[[float], float]) -> dict:
     return {"ImuSample": ImuSample, "MasterNav": MasterNav, "MasterPosition": MasterPosition,
-            "SternOutput": SternOutput, "SternAccuracy": SternAccuracy, "Diagnostics": Diagnostics,
+            "SternOutput": SternOutput, "SternAccuracy": SternAccuracy, "Diagnostics": Diagnostics, "DiagSigma": DiagSigma,
             "Reject": Reject, "_MODES": _MODES, "_MASTER_MODES": _MASTER_MODES, "_INTEGRITY": _INTEGRITY,
             "status_bits": status_bits, "status_word": status_word, "ratio_db": ratio_db}
 

@@ -47,7 +47,7 @@ def test_frame_bits_published_values():
 
 def test_default_rates_within_limit(db):
     r = dbc_load(db)
-    frames_per_s = 3 * 200 + 5 * 50 + 2 * 10 + 3 * 100 + 10 + 8 * 1
+    frames_per_s = 3 * 200 + 5 * 50 + 2 * 10 + 3 * 100 + 10 + 8 * 1 + 5 * 1     # ... DIAG, DIAG_SIGMA
     assert r.frames_per_s == pytest.approx(frames_per_s)
     assert r.bits_per_s == pytest.approx(frames_per_s * 135)
     assert r.load <= LOAD_LIMIT
@@ -90,9 +90,9 @@ def test_log_load_matches_schedule(db):
 def test_main_prints_table_and_checks_limit(capsys):
     assert busload.main([]) == 0
     out = capsys.readouterr().out
-    assert "IMU_GYRO" in out and "total" in out and "32.08" in out
+    assert "IMU_GYRO" in out and "total" in out and "32.21" in out
     assert busload.main(["--rate", "IMU=400", "--rate", "MASTER=100"]) == 1
-    assert "55.03" in capsys.readouterr().out
+    assert "55.16" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         busload.main(["--rate", "IMU"])
 

@@ -16,7 +16,7 @@ import pytest
 from drivers.candump import LogWriter, read_log
 from firmware_py import e2e
 from firmware_py.codec import Codec, Rejection
-from firmware_py.frames import Diagnostics, SternAccuracy, SternOutput
+from firmware_py.frames import Diagnostics, DiagSigma, SternAccuracy, SternOutput
 from tools.listen import Receiver
 
 from tools.sim.harness import run_firmware, sim_frames
@@ -100,7 +100,7 @@ def python_records(path):
                        int(r.heading_integrity), int(r.att_valid))
         elif isinstance(r, SternAccuracy):
             recs[n] = ("ACC", r.roll_sigma * DEG, r.pitch_sigma * DEG, r.heading_sigma * DEG)
-        elif isinstance(r, Diagnostics):
+        elif isinstance(r, (Diagnostics, DiagSigma)):       # the C example prints DIAG for both sets
             recs[n] = ("DIAG",)
     return recs
 

@@ -1881,3 +1881,574 @@ bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 1023.0));
 }
+
+int shipatt_v1_diag_gyro_bias_sigma_unpack(
+    struct shipatt_v1_diag_gyro_bias_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->e2_e_crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->e2_e_counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
+    dst_p->gyro_bias_sigma_x = unpack_right_shift_u16(src_p[1], 4u, 0xf0u);
+    dst_p->gyro_bias_sigma_x |= unpack_left_shift_u16(src_p[2], 4u, 0xffu);
+    dst_p->gyro_bias_sigma_x |= unpack_left_shift_u16(src_p[3], 12u, 0x0fu);
+    dst_p->gyro_bias_sigma_y = unpack_right_shift_u16(src_p[3], 4u, 0xf0u);
+    dst_p->gyro_bias_sigma_y |= unpack_left_shift_u16(src_p[4], 4u, 0xffu);
+    dst_p->gyro_bias_sigma_y |= unpack_left_shift_u16(src_p[5], 12u, 0x0fu);
+    dst_p->gyro_bias_sigma_z = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    dst_p->gyro_bias_sigma_z |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+    dst_p->gyro_bias_sigma_z |= unpack_left_shift_u16(src_p[7], 12u, 0x0fu);
+
+    return (0);
+}
+
+int shipatt_v1_diag_gyro_bias_sigma_init(struct shipatt_v1_diag_gyro_bias_sigma_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct shipatt_v1_diag_gyro_bias_sigma_t));
+
+    return 0;
+}
+
+double shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+double shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_decode(uint16_t value)
+{
+    return ((double)value * 0.1);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6553.5));
+}
+
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_decode(uint16_t value)
+{
+    return ((double)value * 0.1);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6553.5));
+}
+
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_decode(uint16_t value)
+{
+    return ((double)value * 0.1);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6553.5));
+}
+
+int shipatt_v1_diag_accel_bias_sigma_unpack(
+    struct shipatt_v1_diag_accel_bias_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->e2_e_crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->e2_e_counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
+    dst_p->acc_bias_sigma_x = unpack_right_shift_u16(src_p[1], 4u, 0xf0u);
+    dst_p->acc_bias_sigma_x |= unpack_left_shift_u16(src_p[2], 4u, 0xffu);
+    dst_p->acc_bias_sigma_x |= unpack_left_shift_u16(src_p[3], 12u, 0x0fu);
+    dst_p->acc_bias_sigma_y = unpack_right_shift_u16(src_p[3], 4u, 0xf0u);
+    dst_p->acc_bias_sigma_y |= unpack_left_shift_u16(src_p[4], 4u, 0xffu);
+    dst_p->acc_bias_sigma_y |= unpack_left_shift_u16(src_p[5], 12u, 0x0fu);
+    dst_p->acc_bias_sigma_z = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    dst_p->acc_bias_sigma_z |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+    dst_p->acc_bias_sigma_z |= unpack_left_shift_u16(src_p[7], 12u, 0x0fu);
+
+    return (0);
+}
+
+int shipatt_v1_diag_accel_bias_sigma_init(struct shipatt_v1_diag_accel_bias_sigma_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct shipatt_v1_diag_accel_bias_sigma_t));
+
+    return 0;
+}
+
+double shipatt_v1_diag_accel_bias_sigma_e2_e_crc_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+double shipatt_v1_diag_accel_bias_sigma_e2_e_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_decode(uint16_t value)
+{
+    return ((double)value * 1e-05);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 0.65535));
+}
+
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_decode(uint16_t value)
+{
+    return ((double)value * 1e-05);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 0.65535));
+}
+
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_decode(uint16_t value)
+{
+    return ((double)value * 1e-05);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 0.65535));
+}
+
+int shipatt_v1_diag_lever_arm_sigma_unpack(
+    struct shipatt_v1_diag_lever_arm_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->e2_e_crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->e2_e_counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
+    dst_p->lever_arm_sigma_x = unpack_right_shift_u16(src_p[1], 4u, 0xf0u);
+    dst_p->lever_arm_sigma_x |= unpack_left_shift_u16(src_p[2], 4u, 0xffu);
+    dst_p->lever_arm_sigma_x |= unpack_left_shift_u16(src_p[3], 12u, 0x0fu);
+    dst_p->lever_arm_sigma_y = unpack_right_shift_u16(src_p[3], 4u, 0xf0u);
+    dst_p->lever_arm_sigma_y |= unpack_left_shift_u16(src_p[4], 4u, 0xffu);
+    dst_p->lever_arm_sigma_y |= unpack_left_shift_u16(src_p[5], 12u, 0x0fu);
+    dst_p->lever_arm_sigma_z = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    dst_p->lever_arm_sigma_z |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+    dst_p->lever_arm_sigma_z |= unpack_left_shift_u16(src_p[7], 12u, 0x0fu);
+
+    return (0);
+}
+
+int shipatt_v1_diag_lever_arm_sigma_init(struct shipatt_v1_diag_lever_arm_sigma_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct shipatt_v1_diag_lever_arm_sigma_t));
+
+    return 0;
+}
+
+double shipatt_v1_diag_lever_arm_sigma_e2_e_crc_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+double shipatt_v1_diag_lever_arm_sigma_e2_e_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_decode(uint16_t value)
+{
+    return ((double)value * 0.0005);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 32.7675));
+}
+
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_decode(uint16_t value)
+{
+    return ((double)value * 0.0005);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 32.7675));
+}
+
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_decode(uint16_t value)
+{
+    return ((double)value * 0.0005);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 32.7675));
+}
+
+int shipatt_v1_diag_mounting_sigma_unpack(
+    struct shipatt_v1_diag_mounting_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->e2_e_crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->e2_e_counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
+    dst_p->mount_roll_sigma = unpack_right_shift_u16(src_p[1], 4u, 0xf0u);
+    dst_p->mount_roll_sigma |= unpack_left_shift_u16(src_p[2], 4u, 0xffu);
+    dst_p->mount_roll_sigma |= unpack_left_shift_u16(src_p[3], 12u, 0x0fu);
+    dst_p->mount_pitch_sigma = unpack_right_shift_u16(src_p[3], 4u, 0xf0u);
+    dst_p->mount_pitch_sigma |= unpack_left_shift_u16(src_p[4], 4u, 0xffu);
+    dst_p->mount_pitch_sigma |= unpack_left_shift_u16(src_p[5], 12u, 0x0fu);
+    dst_p->mount_heading_sigma = unpack_right_shift_u16(src_p[5], 4u, 0xf0u);
+    dst_p->mount_heading_sigma |= unpack_left_shift_u16(src_p[6], 4u, 0xffu);
+    dst_p->mount_heading_sigma |= unpack_left_shift_u16(src_p[7], 12u, 0x0fu);
+
+    return (0);
+}
+
+int shipatt_v1_diag_mounting_sigma_init(struct shipatt_v1_diag_mounting_sigma_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct shipatt_v1_diag_mounting_sigma_t));
+
+    return 0;
+}
+
+double shipatt_v1_diag_mounting_sigma_e2_e_crc_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_mounting_sigma_e2_e_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_mounting_sigma_e2_e_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+double shipatt_v1_diag_mounting_sigma_e2_e_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_mounting_sigma_e2_e_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool shipatt_v1_diag_mounting_sigma_e2_e_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
+double shipatt_v1_diag_mounting_sigma_mount_roll_sigma_decode(uint16_t value)
+{
+    return ((double)value * 0.0001);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_roll_sigma_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_roll_sigma_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6.5535));
+}
+
+double shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_decode(uint16_t value)
+{
+    return ((double)value * 0.0001);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6.5535));
+}
+
+double shipatt_v1_diag_mounting_sigma_mount_heading_sigma_decode(uint16_t value)
+{
+    return ((double)value * 0.0001);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_heading_sigma_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_mounting_sigma_mount_heading_sigma_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 6.5535));
+}
+
+int shipatt_v1_diag_observability_unpack(
+    struct shipatt_v1_diag_observability_t *dst_p,
+    const uint8_t *src_p,
+    size_t size)
+{
+    if (size < 8u) {
+        return (-EINVAL);
+    }
+
+    dst_p->e2_e_crc = unpack_right_shift_u8(src_p[0], 0u, 0xffu);
+    dst_p->e2_e_counter = unpack_right_shift_u8(src_p[1], 0u, 0x0fu);
+    dst_p->acc_bias_x_var_left = unpack_right_shift_u16(src_p[1], 4u, 0xf0u);
+    dst_p->acc_bias_x_var_left |= unpack_left_shift_u16(src_p[2], 4u, 0xffu);
+    dst_p->acc_bias_y_var_left = unpack_right_shift_u16(src_p[3], 0u, 0xffu);
+    dst_p->acc_bias_y_var_left |= unpack_left_shift_u16(src_p[4], 8u, 0x0fu);
+    dst_p->gyro_bias_z_var_left = unpack_right_shift_u16(src_p[4], 4u, 0xf0u);
+    dst_p->gyro_bias_z_var_left |= unpack_left_shift_u16(src_p[5], 4u, 0xffu);
+
+    return (0);
+}
+
+int shipatt_v1_diag_observability_init(struct shipatt_v1_diag_observability_t *msg_p)
+{
+    if (msg_p == NULL) return -1;
+
+    memset(msg_p, 0, sizeof(struct shipatt_v1_diag_observability_t));
+
+    return 0;
+}
+
+double shipatt_v1_diag_observability_e2_e_crc_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_observability_e2_e_crc_is_in_range(uint8_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool shipatt_v1_diag_observability_e2_e_crc_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 255.0));
+}
+
+double shipatt_v1_diag_observability_e2_e_counter_decode(uint8_t value)
+{
+    return ((double)value);
+}
+
+bool shipatt_v1_diag_observability_e2_e_counter_is_in_range(uint8_t value)
+{
+    return (value <= 15u);
+}
+
+bool shipatt_v1_diag_observability_e2_e_counter_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 15.0));
+}
+
+double shipatt_v1_diag_observability_acc_bias_x_var_left_decode(uint16_t value)
+{
+    return ((double)value * 0.05);
+}
+
+bool shipatt_v1_diag_observability_acc_bias_x_var_left_is_in_range(uint16_t value)
+{
+    return (value <= 4095u);
+}
+
+bool shipatt_v1_diag_observability_acc_bias_x_var_left_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 204.75));
+}
+
+double shipatt_v1_diag_observability_acc_bias_y_var_left_decode(uint16_t value)
+{
+    return ((double)value * 0.05);
+}
+
+bool shipatt_v1_diag_observability_acc_bias_y_var_left_is_in_range(uint16_t value)
+{
+    return (value <= 4095u);
+}
+
+bool shipatt_v1_diag_observability_acc_bias_y_var_left_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 204.75));
+}
+
+double shipatt_v1_diag_observability_gyro_bias_z_var_left_decode(uint16_t value)
+{
+    return ((double)value * 0.05);
+}
+
+bool shipatt_v1_diag_observability_gyro_bias_z_var_left_is_in_range(uint16_t value)
+{
+    return (value <= 4095u);
+}
+
+bool shipatt_v1_diag_observability_gyro_bias_z_var_left_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 204.75));
+}

@@ -57,6 +57,11 @@ extern "C" {
 #define SHIPATT_V1_DIAG_HEALTH_FRAME_ID (0x705u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_A_FRAME_ID (0x706u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_FRAME_ID (0x707u)
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_FRAME_ID (0x708u)
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_FRAME_ID (0x709u)
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_FRAME_ID (0x70au)
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_FRAME_ID (0x70bu)
+#define SHIPATT_V1_DIAG_OBSERVABILITY_FRAME_ID (0x70cu)
 
 /* Frame lengths in bytes. */
 #define SHIPATT_V1_STERN_ATTITUDE_LENGTH (8u)
@@ -71,6 +76,11 @@ extern "C" {
 #define SHIPATT_V1_DIAG_HEALTH_LENGTH (8u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_A_LENGTH (8u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_LENGTH (8u)
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_LENGTH (8u)
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_LENGTH (8u)
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_LENGTH (8u)
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_LENGTH (8u)
+#define SHIPATT_V1_DIAG_OBSERVABILITY_LENGTH (8u)
 
 /* Extended or standard frame types. */
 #define SHIPATT_V1_STERN_ATTITUDE_IS_EXTENDED (0)
@@ -85,6 +95,11 @@ extern "C" {
 #define SHIPATT_V1_DIAG_HEALTH_IS_EXTENDED (0)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_A_IS_EXTENDED (0)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_IS_EXTENDED (0)
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_IS_EXTENDED (0)
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_IS_EXTENDED (0)
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_IS_EXTENDED (0)
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_IS_EXTENDED (0)
+#define SHIPATT_V1_DIAG_OBSERVABILITY_IS_EXTENDED (0)
 
 /* Frame cycle times in milliseconds. */
 #define SHIPATT_V1_STERN_ATTITUDE_CYCLE_TIME_MS (10u)
@@ -99,6 +114,11 @@ extern "C" {
 #define SHIPATT_V1_DIAG_HEALTH_CYCLE_TIME_MS (1000u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_A_CYCLE_TIME_MS (1000u)
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_CYCLE_TIME_MS (1000u)
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_CYCLE_TIME_MS (1000u)
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_CYCLE_TIME_MS (1000u)
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_CYCLE_TIME_MS (1000u)
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_CYCLE_TIME_MS (1000u)
+#define SHIPATT_V1_DIAG_OBSERVABILITY_CYCLE_TIME_MS (1000u)
 
 /* Signal choices. */
 #define SHIPATT_V1_STERN_ATTITUDE_ATT_VALID_INVALID_CHOICE (0u)
@@ -170,6 +190,11 @@ extern "C" {
 #define SHIPATT_V1_DIAG_HEALTH_NAME "DIAG_HEALTH"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_A_NAME "DIAG_FRAME_ERRORS_A"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_NAME "DIAG_FRAME_ERRORS_B"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_NAME "DIAG_GYRO_BIAS_SIGMA"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_NAME "DIAG_ACCEL_BIAS_SIGMA"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_NAME "DIAG_LEVER_ARM_SIGMA"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_NAME "DIAG_MOUNTING_SIGMA"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_NAME "DIAG_OBSERVABILITY"
 
 /* Signal Names. */
 #define SHIPATT_V1_STERN_ATTITUDE_E2_E_CRC_NAME "E2E_CRC"
@@ -253,6 +278,31 @@ extern "C" {
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_STALE_NAME "ERR_STALE"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_TIME_NAME "ERR_TIME"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_LOST_NAME "ERR_LOST"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_E2_E_CRC_NAME "E2E_CRC"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_E2_E_COUNTER_NAME "E2E_COUNTER"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_GYRO_BIAS_SIGMA_X_NAME "GYRO_BIAS_SIGMA_X"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_GYRO_BIAS_SIGMA_Y_NAME "GYRO_BIAS_SIGMA_Y"
+#define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_GYRO_BIAS_SIGMA_Z_NAME "GYRO_BIAS_SIGMA_Z"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_E2_E_CRC_NAME "E2E_CRC"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_E2_E_COUNTER_NAME "E2E_COUNTER"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_ACC_BIAS_SIGMA_X_NAME "ACC_BIAS_SIGMA_X"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_ACC_BIAS_SIGMA_Y_NAME "ACC_BIAS_SIGMA_Y"
+#define SHIPATT_V1_DIAG_ACCEL_BIAS_SIGMA_ACC_BIAS_SIGMA_Z_NAME "ACC_BIAS_SIGMA_Z"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_E2_E_CRC_NAME "E2E_CRC"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_E2_E_COUNTER_NAME "E2E_COUNTER"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_LEVER_ARM_SIGMA_X_NAME "LEVER_ARM_SIGMA_X"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_LEVER_ARM_SIGMA_Y_NAME "LEVER_ARM_SIGMA_Y"
+#define SHIPATT_V1_DIAG_LEVER_ARM_SIGMA_LEVER_ARM_SIGMA_Z_NAME "LEVER_ARM_SIGMA_Z"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_E2_E_CRC_NAME "E2E_CRC"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_E2_E_COUNTER_NAME "E2E_COUNTER"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_MOUNT_ROLL_SIGMA_NAME "MOUNT_ROLL_SIGMA"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_MOUNT_PITCH_SIGMA_NAME "MOUNT_PITCH_SIGMA"
+#define SHIPATT_V1_DIAG_MOUNTING_SIGMA_MOUNT_HEADING_SIGMA_NAME "MOUNT_HEADING_SIGMA"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_E2_E_CRC_NAME "E2E_CRC"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_E2_E_COUNTER_NAME "E2E_COUNTER"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_ACC_BIAS_X_VAR_LEFT_NAME "ACC_BIAS_X_VAR_LEFT"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_ACC_BIAS_Y_VAR_LEFT_NAME "ACC_BIAS_Y_VAR_LEFT"
+#define SHIPATT_V1_DIAG_OBSERVABILITY_GYRO_BIAS_Z_VAR_LEFT_NAME "GYRO_BIAS_Z_VAR_LEFT"
 
 /**
  * Signals in message STERN_ATTITUDE.
@@ -1089,6 +1139,276 @@ struct shipatt_v1_diag_frame_errors_b_t {
      * Offset: 0
      */
     uint16_t err_lost;
+};
+
+/**
+ * Signals in message DIAG_GYRO_BIAS_SIGMA.
+ *
+ * 1-sigma of the estimated stern gyro biases (DIAG_GYRO_BIAS): square root of the filter covariance diagonal of the gyro bias states. Diagnostics, 1 Hz. Frame 1 of 5 of the DIAG_SIGMA set (DIAG_GYRO_BIAS_SIGMA .. DIAG_OBSERVABILITY, protocol v1.1), all with the same E2E_COUNTER, sent right after the DIAG set of the same epoch at its rate. Default cycle 1000 ms (configurable).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct shipatt_v1_diag_gyro_bias_sigma_t {
+    /**
+     * AUTOSAR E2E profile 2 CRC-8 H2F (poly 0x2F, init 0xFF, xor 0xFF) over bytes 1..7 and the data ID (E2E_DataID + 16*E2E_COUNTER) mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_crc;
+
+    /**
+     * Alive counter 0..15, +1 per transmission; all frames of one data set carry the same value (set tag).
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_counter;
+
+    /**
+     * 1-sigma of GYRO_BIAS_X, gyro bias about stern body X (RFU); saturates at 6553.5 deg/h (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6553.5 deg/h)
+     * Scale: 0.1
+     * Offset: 0
+     */
+    uint16_t gyro_bias_sigma_x;
+
+    /**
+     * 1-sigma of GYRO_BIAS_Y, gyro bias about stern body Y (RFU); saturates at 6553.5 deg/h (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6553.5 deg/h)
+     * Scale: 0.1
+     * Offset: 0
+     */
+    uint16_t gyro_bias_sigma_y;
+
+    /**
+     * 1-sigma of GYRO_BIAS_Z, gyro bias about stern body Z (RFU); saturates at 6553.5 deg/h (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6553.5 deg/h)
+     * Scale: 0.1
+     * Offset: 0
+     */
+    uint16_t gyro_bias_sigma_z;
+};
+
+/**
+ * Signals in message DIAG_ACCEL_BIAS_SIGMA.
+ *
+ * 1-sigma of the estimated stern accelerometer biases (DIAG_ACCEL_BIAS): square root of the filter covariance diagonal of the accelerometer bias states. Diagnostics, 1 Hz. Frame 2 of 5 of the DIAG_SIGMA set (DIAG_GYRO_BIAS_SIGMA .. DIAG_OBSERVABILITY, protocol v1.1), all with the same E2E_COUNTER, sent right after the DIAG set of the same epoch at its rate. Default cycle 1000 ms (configurable).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct shipatt_v1_diag_accel_bias_sigma_t {
+    /**
+     * AUTOSAR E2E profile 2 CRC-8 H2F (poly 0x2F, init 0xFF, xor 0xFF) over bytes 1..7 and the data ID (E2E_DataID + 16*E2E_COUNTER) mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_crc;
+
+    /**
+     * Alive counter 0..15, +1 per transmission; all frames of one data set carry the same value (set tag).
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_counter;
+
+    /**
+     * 1-sigma of ACC_BIAS_X, accelerometer bias along stern body X (RFU); saturates at 0.65535 m/s^2 (meaning: at least that).
+     *
+     * Range: 0..65535 (0..0.65535 m/s^2)
+     * Scale: 1e-05
+     * Offset: 0
+     */
+    uint16_t acc_bias_sigma_x;
+
+    /**
+     * 1-sigma of ACC_BIAS_Y, accelerometer bias along stern body Y (RFU); saturates at 0.65535 m/s^2 (meaning: at least that).
+     *
+     * Range: 0..65535 (0..0.65535 m/s^2)
+     * Scale: 1e-05
+     * Offset: 0
+     */
+    uint16_t acc_bias_sigma_y;
+
+    /**
+     * 1-sigma of ACC_BIAS_Z, accelerometer bias along stern body Z (RFU); saturates at 0.65535 m/s^2 (meaning: at least that).
+     *
+     * Range: 0..65535 (0..0.65535 m/s^2)
+     * Scale: 1e-05
+     * Offset: 0
+     */
+    uint16_t acc_bias_sigma_z;
+};
+
+/**
+ * Signals in message DIAG_LEVER_ARM_SIGMA.
+ *
+ * 1-sigma of the lever arm in use (DIAG_LEVER_ARM): square root of the filter covariance diagonal of the lever-arm states; the configured prior sigma when the lever arm is not estimated. Diagnostics, 1 Hz. Frame 3 of 5 of the DIAG_SIGMA set (DIAG_GYRO_BIAS_SIGMA .. DIAG_OBSERVABILITY, protocol v1.1), all with the same E2E_COUNTER, sent right after the DIAG set of the same epoch at its rate. Default cycle 1000 ms (configurable).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct shipatt_v1_diag_lever_arm_sigma_t {
+    /**
+     * AUTOSAR E2E profile 2 CRC-8 H2F (poly 0x2F, init 0xFF, xor 0xFF) over bytes 1..7 and the data ID (E2E_DataID + 16*E2E_COUNTER) mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_crc;
+
+    /**
+     * Alive counter 0..15, +1 per transmission; all frames of one data set carry the same value (set tag).
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_counter;
+
+    /**
+     * 1-sigma of LEVER_ARM_X, lever arm along master body X (RFU); saturates at 32.7675 m (meaning: at least that).
+     *
+     * Range: 0..65535 (0..32.7675 m)
+     * Scale: 0.0005
+     * Offset: 0
+     */
+    uint16_t lever_arm_sigma_x;
+
+    /**
+     * 1-sigma of LEVER_ARM_Y, lever arm along master body Y (RFU); saturates at 32.7675 m (meaning: at least that).
+     *
+     * Range: 0..65535 (0..32.7675 m)
+     * Scale: 0.0005
+     * Offset: 0
+     */
+    uint16_t lever_arm_sigma_y;
+
+    /**
+     * 1-sigma of LEVER_ARM_Z, lever arm along master body Z (RFU); saturates at 32.7675 m (meaning: at least that).
+     *
+     * Range: 0..65535 (0..32.7675 m)
+     * Scale: 0.0005
+     * Offset: 0
+     */
+    uint16_t lever_arm_sigma_z;
+};
+
+/**
+ * Signals in message DIAG_MOUNTING_SIGMA.
+ *
+ * 1-sigma of the estimated mounting angles (DIAG_MOUNTING): filter covariance of the mounting rotation mapped to roll, pitch, heading; the configured prior sigma when the mounting is not estimated. Diagnostics, 1 Hz. Frame 4 of 5 of the DIAG_SIGMA set (DIAG_GYRO_BIAS_SIGMA .. DIAG_OBSERVABILITY, protocol v1.1), all with the same E2E_COUNTER, sent right after the DIAG set of the same epoch at its rate. Default cycle 1000 ms (configurable).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct shipatt_v1_diag_mounting_sigma_t {
+    /**
+     * AUTOSAR E2E profile 2 CRC-8 H2F (poly 0x2F, init 0xFF, xor 0xFF) over bytes 1..7 and the data ID (E2E_DataID + 16*E2E_COUNTER) mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_crc;
+
+    /**
+     * Alive counter 0..15, +1 per transmission; all frames of one data set carry the same value (set tag).
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_counter;
+
+    /**
+     * 1-sigma of MOUNT_ROLL, mounting roll of the stern IMU body relative to the master body; saturates at 6.5535 deg (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6.5535 deg)
+     * Scale: 0.0001
+     * Offset: 0
+     */
+    uint16_t mount_roll_sigma;
+
+    /**
+     * 1-sigma of MOUNT_PITCH, mounting pitch of the stern IMU body relative to the master body; saturates at 6.5535 deg (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6.5535 deg)
+     * Scale: 0.0001
+     * Offset: 0
+     */
+    uint16_t mount_pitch_sigma;
+
+    /**
+     * 1-sigma of MOUNT_HEADING, mounting heading of the stern IMU body relative to the master body; saturates at 6.5535 deg (meaning: at least that).
+     *
+     * Range: 0..65535 (0..6.5535 deg)
+     * Scale: 0.0001
+     * Offset: 0
+     */
+    uint16_t mount_heading_sigma;
+};
+
+/**
+ * Signals in message DIAG_OBSERVABILITY.
+ *
+ * Observability: the fraction of each state's prior variance still left in the filter (P / P_prior; P_prior is the initial variance propagated through the filter's own bias model without measurements). Near 100 %: the motion has not separated the state from the attitude error it trades off with; near 0 %: separated. Diagnostics, 1 Hz. Frame 5 of 5 of the DIAG_SIGMA set (DIAG_GYRO_BIAS_SIGMA .. DIAG_OBSERVABILITY, protocol v1.1), all with the same E2E_COUNTER, sent right after the DIAG set of the same epoch at its rate. Default cycle 1000 ms (configurable).
+ *
+ * All signal values are as on the CAN bus.
+ */
+struct shipatt_v1_diag_observability_t {
+    /**
+     * AUTOSAR E2E profile 2 CRC-8 H2F (poly 0x2F, init 0xFF, xor 0xFF) over bytes 1..7 and the data ID (E2E_DataID + 16*E2E_COUNTER) mod 256.
+     *
+     * Range: 0..255 (0..255 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_crc;
+
+    /**
+     * Alive counter 0..15, +1 per transmission; all frames of one data set carry the same value (set tag).
+     *
+     * Range: 0..15 (0..15 -)
+     * Scale: 1
+     * Offset: 0
+     */
+    uint8_t e2_e_counter;
+
+    /**
+     * Prior variance left of ACC_BIAS_X (stern body X, RFU), the bias that mimics a roll error: roll against accelerometer bias. Near 100 %: not separated by the motion; near 0 %: separated (the report's verdict: docs/diagnostics.md). Saturates at 204.75 %.
+     *
+     * Range: 0..4095 (0..204.75 %)
+     * Scale: 0.05
+     * Offset: 0
+     */
+    uint16_t acc_bias_x_var_left;
+
+    /**
+     * Prior variance left of ACC_BIAS_Y (stern body Y, RFU), the bias that mimics a pitch error: pitch against accelerometer bias. Near 100 %: not separated by the motion; near 0 %: separated (the report's verdict: docs/diagnostics.md). Saturates at 204.75 %.
+     *
+     * Range: 0..4095 (0..204.75 %)
+     * Scale: 0.05
+     * Offset: 0
+     */
+    uint16_t acc_bias_y_var_left;
+
+    /**
+     * Prior variance left of GYRO_BIAS_Z (stern body Z, RFU): heading against gyro bias. Near 100 %: not separated by the motion; near 0 %: separated (the report's verdict: docs/diagnostics.md). Saturates at 204.75 %.
+     *
+     * Range: 0..4095 (0..204.75 %)
+     * Scale: 0.05
+     * Offset: 0
+     */
+    uint16_t gyro_bias_z_var_left;
 };
 
 /**
@@ -3877,6 +4197,896 @@ bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_phys_range(double value);
+
+/**
+ * Unpack message DIAG_GYRO_BIAS_SIGMA.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int shipatt_v1_diag_gyro_bias_sigma_unpack(
+    struct shipatt_v1_diag_gyro_bias_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DIAG_GYRO_BIAS_SIGMA.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int shipatt_v1_diag_gyro_bias_sigma_init(struct shipatt_v1_diag_gyro_bias_sigma_t *msg_p);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_crc_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_e2_e_counter_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_is_in_phys_range(double value);
+
+/**
+ * Unpack message DIAG_ACCEL_BIAS_SIGMA.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int shipatt_v1_diag_accel_bias_sigma_unpack(
+    struct shipatt_v1_diag_accel_bias_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DIAG_ACCEL_BIAS_SIGMA.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int shipatt_v1_diag_accel_bias_sigma_init(struct shipatt_v1_diag_accel_bias_sigma_t *msg_p);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_accel_bias_sigma_e2_e_crc_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_crc_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_accel_bias_sigma_e2_e_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_e2_e_counter_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_is_in_phys_range(double value);
+
+/**
+ * Unpack message DIAG_LEVER_ARM_SIGMA.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int shipatt_v1_diag_lever_arm_sigma_unpack(
+    struct shipatt_v1_diag_lever_arm_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DIAG_LEVER_ARM_SIGMA.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int shipatt_v1_diag_lever_arm_sigma_init(struct shipatt_v1_diag_lever_arm_sigma_t *msg_p);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_lever_arm_sigma_e2_e_crc_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_crc_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_lever_arm_sigma_e2_e_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_e2_e_counter_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_is_in_phys_range(double value);
+
+/**
+ * Unpack message DIAG_MOUNTING_SIGMA.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int shipatt_v1_diag_mounting_sigma_unpack(
+    struct shipatt_v1_diag_mounting_sigma_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DIAG_MOUNTING_SIGMA.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int shipatt_v1_diag_mounting_sigma_init(struct shipatt_v1_diag_mounting_sigma_t *msg_p);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_mounting_sigma_e2_e_crc_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_e2_e_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_e2_e_crc_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_mounting_sigma_e2_e_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_e2_e_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_e2_e_counter_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_mounting_sigma_mount_roll_sigma_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_roll_sigma_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_roll_sigma_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_mounting_sigma_mount_heading_sigma_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_heading_sigma_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_mounting_sigma_mount_heading_sigma_is_in_phys_range(double value);
+
+/**
+ * Unpack message DIAG_OBSERVABILITY.
+ *
+ * @param[out] dst_p Object to unpack the message into.
+ * @param[in] src_p Message to unpack.
+ * @param[in] size Size of src_p.
+ *
+ * @return zero(0) or negative error code.
+ */
+int shipatt_v1_diag_observability_unpack(
+    struct shipatt_v1_diag_observability_t *dst_p,
+    const uint8_t *src_p,
+    size_t size);
+
+/**
+ * Init message fields to default values from DIAG_OBSERVABILITY.
+ *
+ * @param[in] msg_p Message to init.
+ *
+ * @return zero(0) on success or (-1) in case of nullptr argument.
+ */
+int shipatt_v1_diag_observability_init(struct shipatt_v1_diag_observability_t *msg_p);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_observability_e2_e_crc_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_e2_e_crc_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_e2_e_crc_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_observability_e2_e_counter_decode(uint8_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_e2_e_counter_is_in_range(uint8_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_e2_e_counter_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_observability_acc_bias_x_var_left_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_acc_bias_x_var_left_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_acc_bias_x_var_left_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_observability_acc_bias_y_var_left_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_acc_bias_y_var_left_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_acc_bias_y_var_left_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_observability_gyro_bias_z_var_left_decode(uint16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_gyro_bias_z_var_left_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_observability_gyro_bias_z_var_left_is_in_phys_range(double value);
 
 
 #ifdef __cplusplus

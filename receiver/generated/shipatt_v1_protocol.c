@@ -180,6 +180,71 @@ static bool in_range_diag_frame_errors_b(const uint8_t *data)
         && shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(m.err_lost);
 }
 
+static bool in_range_diag_gyro_bias_sigma(const uint8_t *data)
+{
+    struct shipatt_v1_diag_gyro_bias_sigma_t m;
+
+    if (shipatt_v1_diag_gyro_bias_sigma_unpack(&m, data, 8u) != 0) {
+        return false;
+    }
+
+    return shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_x_is_in_range(m.gyro_bias_sigma_x)
+        && shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_y_is_in_range(m.gyro_bias_sigma_y)
+        && shipatt_v1_diag_gyro_bias_sigma_gyro_bias_sigma_z_is_in_range(m.gyro_bias_sigma_z);
+}
+
+static bool in_range_diag_accel_bias_sigma(const uint8_t *data)
+{
+    struct shipatt_v1_diag_accel_bias_sigma_t m;
+
+    if (shipatt_v1_diag_accel_bias_sigma_unpack(&m, data, 8u) != 0) {
+        return false;
+    }
+
+    return shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_x_is_in_range(m.acc_bias_sigma_x)
+        && shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_y_is_in_range(m.acc_bias_sigma_y)
+        && shipatt_v1_diag_accel_bias_sigma_acc_bias_sigma_z_is_in_range(m.acc_bias_sigma_z);
+}
+
+static bool in_range_diag_lever_arm_sigma(const uint8_t *data)
+{
+    struct shipatt_v1_diag_lever_arm_sigma_t m;
+
+    if (shipatt_v1_diag_lever_arm_sigma_unpack(&m, data, 8u) != 0) {
+        return false;
+    }
+
+    return shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_x_is_in_range(m.lever_arm_sigma_x)
+        && shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_y_is_in_range(m.lever_arm_sigma_y)
+        && shipatt_v1_diag_lever_arm_sigma_lever_arm_sigma_z_is_in_range(m.lever_arm_sigma_z);
+}
+
+static bool in_range_diag_mounting_sigma(const uint8_t *data)
+{
+    struct shipatt_v1_diag_mounting_sigma_t m;
+
+    if (shipatt_v1_diag_mounting_sigma_unpack(&m, data, 8u) != 0) {
+        return false;
+    }
+
+    return shipatt_v1_diag_mounting_sigma_mount_roll_sigma_is_in_range(m.mount_roll_sigma)
+        && shipatt_v1_diag_mounting_sigma_mount_pitch_sigma_is_in_range(m.mount_pitch_sigma)
+        && shipatt_v1_diag_mounting_sigma_mount_heading_sigma_is_in_range(m.mount_heading_sigma);
+}
+
+static bool in_range_diag_observability(const uint8_t *data)
+{
+    struct shipatt_v1_diag_observability_t m;
+
+    if (shipatt_v1_diag_observability_unpack(&m, data, 8u) != 0) {
+        return false;
+    }
+
+    return shipatt_v1_diag_observability_acc_bias_x_var_left_is_in_range(m.acc_bias_x_var_left)
+        && shipatt_v1_diag_observability_acc_bias_y_var_left_is_in_range(m.acc_bias_y_var_left)
+        && shipatt_v1_diag_observability_gyro_bias_z_var_left_is_in_range(m.gyro_bias_z_var_left);
+}
+
 const struct shipatt_message_info shipatt_messages[SHIPATT_N_MESSAGES] = {
     {0x0C0u, 0x44u, SHIPATT_SET_STERN_OUTPUT, 0u, "STERN_ATTITUDE", in_range_stern_attitude},
     {0x0C1u, 0x55u, SHIPATT_SET_STERN_OUTPUT, 1u, "STERN_TIME", in_range_stern_time},
@@ -193,11 +258,16 @@ const struct shipatt_message_info shipatt_messages[SHIPATT_N_MESSAGES] = {
     {0x705u, 0x68u, SHIPATT_SET_DIAG, 5u, "DIAG_HEALTH", in_range_diag_health},
     {0x706u, 0x79u, SHIPATT_SET_DIAG, 6u, "DIAG_FRAME_ERRORS_A", in_range_diag_frame_errors_a},
     {0x707u, 0x8Au, SHIPATT_SET_DIAG, 7u, "DIAG_FRAME_ERRORS_B", in_range_diag_frame_errors_b},
+    {0x708u, 0x9Bu, SHIPATT_SET_DIAG_SIGMA, 0u, "DIAG_GYRO_BIAS_SIGMA", in_range_diag_gyro_bias_sigma},
+    {0x709u, 0xACu, SHIPATT_SET_DIAG_SIGMA, 1u, "DIAG_ACCEL_BIAS_SIGMA", in_range_diag_accel_bias_sigma},
+    {0x70Au, 0xBDu, SHIPATT_SET_DIAG_SIGMA, 2u, "DIAG_LEVER_ARM_SIGMA", in_range_diag_lever_arm_sigma},
+    {0x70Bu, 0xCEu, SHIPATT_SET_DIAG_SIGMA, 3u, "DIAG_MOUNTING_SIGMA", in_range_diag_mounting_sigma},
+    {0x70Cu, 0xDFu, SHIPATT_SET_DIAG_SIGMA, 4u, "DIAG_OBSERVABILITY", in_range_diag_observability},
 };
 
-const uint8_t shipatt_set_size[SHIPATT_N_SETS] = {3, 1, 8};
+const uint8_t shipatt_set_size[SHIPATT_N_SETS] = {3, 1, 8, 5};
 
-const char *const shipatt_set_name[SHIPATT_N_SETS] = {"STERN_OUTPUT", "STERN_ACCURACY", "DIAG"};
+const char *const shipatt_set_name[SHIPATT_N_SETS] = {"STERN_OUTPUT", "STERN_ACCURACY", "DIAG", "DIAG_SIGMA"};
 
 uint16_t shipatt_stern_status(const struct shipatt_v1_stern_time_t *m)
 {

@@ -6,12 +6,13 @@
 #include <stdbool.h>
 #include <stdint.h>
 
-#define SHIPATT_N_MESSAGES 12u
-#define SHIPATT_N_SETS 3u
+#define SHIPATT_N_MESSAGES 17u
+#define SHIPATT_N_SETS 4u
 
 #define SHIPATT_SET_STERN_OUTPUT 0u
 #define SHIPATT_SET_STERN_ACCURACY 1u
 #define SHIPATT_SET_DIAG 2u
+#define SHIPATT_SET_DIAG_SIGMA 3u
 
 struct shipatt_message_info {
     uint32_t can_id;
