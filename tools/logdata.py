@@ -7,8 +7,8 @@ arrays in SI units, :func:`load_truth` reads the simulator's truth, :func:`analy
 master and truth on one time base.
 
 Time bases: attitude is compared at its time of validity (``STERN_TOV``, ship time);
-STERN_ACCURACY and DIAG sets carry no time of validity and are placed at the TOV of the last
-attitude output logged before them. Frame statistics use the log time; "latency" is log time minus
+STERN_ACCURACY, DIAG and DIAG_SIGMA sets carry no time of validity and are placed at the TOV of the
+last attitude output logged before them. Frame statistics use the log time; "latency" is log time minus
 time of validity, meaningful when the logger's clock is the ship's time base (replays and
 simulations; on a real bus only if the logging host is GNSS/PTP synchronised).
 """
@@ -23,7 +23,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from firmware_py.codec import SETS, Codec, Rejection
-from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject,
+from firmware_py.frames import (Diagnostics, DiagSigma, ImuSample, MasterNav, MasterPosition, Mode, Reject,
                                 SternAccuracy, SternOutput)
 from tools import evaluate
 from tools.args import warn_skipped
@@ -127,6 +127,34 @@ class DiagColumns:
         return len(self.log_us)
 
 
+# DIAG_SIGMA (protocol v1.1): the 1-sigma of the DIAG_VECTORS estimates and the prior variance left
+# of the states of DIAG_OBSERVABILITY, in this order
+VAR_LEFT_STATES = ("ACC_BIAS_X", "ACC_BIAS_Y", "GYRO_BIAS_Z")
+# The report's observability verdict (docs/diagnostics.md): a pair is "too calm" when more than
+# this fraction of a state's prior variance is left at the end of the run, i.e. the motion has not
+# even halved its sigma. Measured with the default configuration (3 seeds, 60 s): the accelerometer
+# bias x/y keep 52-61 % / 43-46 % in the calm harbour and 2 % / 4 % at sea state 5; the harbour
+# drops below this bound after 3-5 min, which is the truth of a long harbour log.
+TOO_CALM_LEFT = 0.25
+
+
+@dataclass
+class DiagSigmaColumns:
+    """DIAG_SIGMA sets (v1.1): 1-sigma per DIAG vector (3 values per set), prior variance left."""
+    log_us: array = field(default_factory=_q)
+    sigma: dict[str, array] = field(default_factory=lambda: {k: _d() for k in DIAG_VECTORS})
+    left: array = field(default_factory=_d)         # VAR_LEFT_STATES per set (ratio)
+
+    def append(self, log_us: int, d: DiagSigma) -> None:
+        self.log_us.append(log_us)
+        for k in DIAG_VECTORS:
+            self.sigma[k].extend(getattr(d, k))
+        self.left.extend((d.accel_bias_left[0], d.accel_bias_left[1], d.gyro_bias_z_left))
+
+    def __len__(self) -> int:
+        return len(self.log_us)
+
+
 @dataclass
 class MasterColumns:
     """MASTER sets: TOV, attitude (roll, pitch, heading rad), attitude validity."""
@@ -160,6 +188,7 @@ class LogScan:
     outputs: OutputColumns = field(default_factory=lambda: OutputColumns())
     accuracy: AccuracyColumns = field(default_factory=lambda: AccuracyColumns())
     diagnostics: DiagColumns = field(default_factory=lambda: DiagColumns())
+    diag_sigma: DiagSigmaColumns = field(default_factory=lambda: DiagSigmaColumns())
     master: MasterColumns = field(default_factory=lambda: MasterColumns())
     imu_flags: dict[str, int] = field(default_factory=lambda: {"gyro_sat": 0, "accel_sat": 0, "fault": 0})
 
@@ -234,6 +263,9 @@ def scan_log(frames: Iterable, codec: Codec, progress: Callable[[int], None] | N
         elif isinstance(r, Diagnostics):
             scan.sets["DIAG"].log_us.append(t)
             scan.diagnostics.append(t, r)
+        elif isinstance(r, DiagSigma):
+            scan.sets["DIAG_SIGMA"].log_us.append(t)
+            scan.diag_sigma.append(t, r)
         elif isinstance(r, MasterPosition):
             scan.sets["MASTER_POS"].log_us.append(t)
     scan.frames = n
@@ -290,6 +322,23 @@ class OutputData:
     sigma: np.ndarray        # (M, 3) rad, 1 sigma
     diag_tov_us: np.ndarray
     diag: dict[str, np.ndarray]
+    # DIAG_SIGMA (v1.1; empty in a log of older firmware): 1-sigma per DIAG vector (K, 3) in the
+    # DIAG units, prior variance left (K, 3) of VAR_LEFT_STATES (ratio)
+    sigma_tov_us: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    diag_sigma: dict[str, np.ndarray] = field(default_factory=dict)
+    var_left: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def has_sigma(self) -> bool:
+        """The log holds DIAG_SIGMA sets (firmware of protocol v1.1 or later)."""
+        return len(self.sigma_tov_us) > 0
+
+    def sigma_at_diag(self, key: str) -> np.ndarray | None:
+        """(N, 3) 1-sigma of DIAG vector ``key`` held to each DIAG set's time (None without DIAG_SIGMA)."""
+        if not self.has_sigma or not len(self.diag_tov_us):
+            return None
+        k = np.searchsorted(self.sigma_tov_us, self.diag_tov_us, side="right") - 1
+        return self.diag_sigma[key][np.clip(k, 0, len(self.sigma_tov_us) - 1)]
 
     @property
     def t0_us(self) -> int:
@@ -310,10 +359,13 @@ def output_data(scan: LogScan) -> OutputData:
     diag["lost_frames"] = unwrap_counter(_np(v["lost_frames"], float), ERROR_BITS)
     for r in Reject:
         diag[f"err_{r.name}"] = unwrap_counter(_np(dg.frame_errors[r], np.int64), ERROR_BITS)
+    ds = scan.diag_sigma
     return OutputData(log_us, tov, _np(o.att, float, 3), _np(o.rate, float, 3),
                       _np(o.mode, np.int64), _np(o.status, np.int64), _np(o.valid, bool),
                       _tov_at_log(_np(acc.log_us, np.int64), log_us, tov), _np(acc.sigma, float, 3),
-                      _tov_at_log(_np(dg.log_us, np.int64), log_us, tov), diag)
+                      _tov_at_log(_np(dg.log_us, np.int64), log_us, tov), diag,
+                      _tov_at_log(_np(ds.log_us, np.int64), log_us, tov),
+                      {k: _np(ds.sigma[k], float, 3) for k in DIAG_VECTORS}, _np(ds.left, float, 3))
 
 
 @dataclass

@@ -21,6 +21,7 @@ from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from firmware_py.codec import SETS  # noqa: E402
 from firmware_py.frames import Mode, Reject, SternStatus  # noqa: E402
+from tools.logdata import TOO_CALM_LEFT, VAR_LEFT_STATES  # noqa: E402
 
 if TYPE_CHECKING:
     from tools.logdata import Analysis, LogScan
@@ -221,54 +222,84 @@ def plot_attitude_error(a: "Analysis", path: Path) -> Path:
 
 # --------------------------------------------------------------------------- estimates
 
+SIGMA_BAND = 3              # estimates.png: the band is the estimate +- this many of the unit's sigmas
+ESTIMATE_ROWS = (("gyro_bias", "gyro bias (deg/h)", DEG * 3600.0),
+                 ("accel_bias", "accel bias (mg)", 1e3 / 9.80665),
+                 ("lever_arm", "lever arm (m)", 1.0),
+                 ("mounting", "mounting (deg)", DEG))
+MIN_PAD = {"gyro_bias": 2.0, "accel_bias": 0.05, "lever_arm": 0.02, "mounting": 0.005}
+
+
 def plot_estimates(a: "Analysis", path: Path) -> Path:
-    """Gyro and accelerometer biases, lever arm and mounting: the unit's estimate against truth."""
+    """Gyro and accelerometer biases, lever arm and mounting: the unit's estimate with its +-3 sigma
+    band (DIAG_SIGMA, protocol v1.1) against truth; a last row with the prior variance left."""
     out, tr = a.out, a.truth
     t = _t(a, out.diag_tov_us)
-    rows = (("gyro_bias", "gyro bias (deg/h)", DEG * 3600.0),
-            ("accel_bias", "accel bias (mg)", 1e3 / 9.80665),
-            ("lever_arm", "lever arm (m)", 1.0),
-            ("mounting", "mounting (deg)", DEG))
-    fig, axes = plt.subplots(4, 3, figsize=(14, 11), sharex=True)
+    fig, axes = plt.subplots(5 if out.has_sigma else 4, 3, figsize=(14, 13.5 if out.has_sigma else 11),
+                             sharex=True)
     tt = _t(a, tr.t_us) if tr is not None else None
     ts = _stride(len(tt)) if tt is not None else None
-    for r, (key, label, k) in enumerate(rows):
+    late = t >= min(a.converge_s / 2, t[-1] / 2) if len(t) else None
+    for r, (key, label, k) in enumerate(ESTIMATE_ROWS):
         est = out.diag[key] * k
+        sig = out.sigma_at_diag(key)
+        sig = sig * k if sig is not None else None
         for c in range(3):
             ax = axes[r, c]
             ax.plot(t, est[:, c], color=C_OUT, lw=1.0, marker=".", ms=2, label="unit estimate")
+            vals = [est[late, c]] if late is not None and np.any(late) else []
+            if sig is not None:
+                lo_b, hi_b = est[:, c] - SIGMA_BAND * sig[:, c], est[:, c] + SIGMA_BAND * sig[:, c]
+                ax.fill_between(t, lo_b, hi_b, color=C_OUT, alpha=0.18, lw=0,
+                                label=f"unit's +-{SIGMA_BAND} sigma (DIAG_SIGMA)")
+                if vals:
+                    vals += [lo_b[late], hi_b[late]]
             if tr is not None:
                 if key == "lever_arm":
-                    ax.axhline(float(tr.lever_arm[c]) * k, color=C_TRUTH, lw=0.9, ls="--", label="truth")
+                    ref = float(tr.lever_arm[c]) * k
+                    ax.axhline(ref, color=C_TRUTH, lw=0.9, ls="--", label="truth")
+                    truth_late = np.array([ref])
                 else:
                     src = tr.relative_att if key == "mounting" else getattr(tr, key)
                     ax.plot(tt[ts], src[ts, c] * k, color=C_TRUTH, lw=0.9, ls="--", label="truth")
+                    truth_late = src[tt >= t[late][0], c] * k if vals else None
+                if vals:
+                    vals.append(truth_late)
             comp = ("roll", "pitch", "heading")[c] if key == "mounting" else XYZ[c]
             ax.set_title(f"{label.split(' (')[0]} {comp}", fontsize=9)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-            # y range after the initial transient, so the converged agreement is visible
-            late = t >= min(a.converge_s / 2, t[-1] / 2) if len(t) else None
-            if late is not None and np.any(late):
-                vals = [est[late, c]]
-                if tr is not None:
-                    if key == "lever_arm":
-                        vals.append(np.array([float(tr.lever_arm[c]) * k]))
-                    else:
-                        src = tr.relative_att if key == "mounting" else getattr(tr, key)
-                        vals.append(src[tt >= t[late][0], c] * k)
+            # y range after the initial transient (estimate, band, truth), so the converged agreement is visible
+            if vals:
                 v = np.concatenate(vals)
+                v = v[np.isfinite(v)]
                 lo, hi = float(np.min(v)), float(np.max(v))
-                pad = max(0.15 * (hi - lo), 1e-3 * max(abs(lo), abs(hi)), {"gyro_bias": 2.0, "accel_bias": 0.05,
-                          "lever_arm": 0.02, "mounting": 0.005}[key])
+                pad = max(0.15 * (hi - lo), 1e-3 * max(abs(lo), abs(hi)), MIN_PAD[key])
                 ax.set_ylim(lo - pad, hi + pad)
             if r == 0 and c == 0:
                 _legend(ax)
+    if out.has_sigma:
+        ts_ = _t(a, out.sigma_tov_us)
+        pairs = ("roll against it", "pitch against it", "heading against it")
+        for c, name in enumerate(VAR_LEFT_STATES):
+            ax = axes[4, c]
+            ax.semilogy(ts_, np.maximum(100 * out.var_left[:, c], 0.01), color=C_OUT, lw=1.0, marker=".", ms=2,
+                        label="prior variance left")
+            ax.axhline(100 * TOO_CALM_LEFT, color=C_SIGMA, lw=0.9, ls="--",
+                       label=f"too calm above {100 * TOO_CALM_LEFT:.0f} % (report)")
+            ax.set_ylim(0.01, 200)          # the wire LSB is 0.05 %: 0 is drawn at the floor
+            ax.set_title(f"observability of {name} ({pairs[c]})", fontsize=9)
+            ax.set_ylabel("P / P_prior (%)")
+            ax.grid(alpha=0.3)
+            if c == 0:
+                _legend(ax, loc="lower left")
     for ax in axes[-1]:
         ax.set_xlabel("time since first output (s)")
     note = "" if tr is not None else " (no truth given)"
+    band = (f"band: +-{SIGMA_BAND} sigma" if out.has_sigma
+            else "no sigma in the log (DIAG_SIGMA, protocol v1.1)")
     return _finish(fig, path, "Estimated sensor errors, lever arm and mounting (+ flexure) against truth" + note +
-                   "; y range after the initial transient")
+                   f"; {band}; y range after the initial transient")
 
 
 # --------------------------------------------------------------------------- innovations

@@ -21,8 +21,14 @@ from tools import evaluate
 from tools.args import Parser
 # the data model lives in tools/logdata.py (shared with the plots and shipatt batch); these names
 # are the report's reading steps
-from tools.logdata import (Analysis, LogScan, analyse, load_truth, master_data, mode_durations,
-                           first_time, interp_rows, output_data, read_scan, scan_summary)
+from tools.logdata import (TOO_CALM_LEFT, VAR_LEFT_STATES, Analysis, LogScan, analyse, load_truth,
+                           master_data, mode_durations, first_time, interp_rows, output_data, read_scan,
+                           scan_summary)
+
+G = 9.80665
+# pair -> (label, indices into VAR_LEFT_STATES, the attitude it trades off with)
+OBS_PAIRS = {"tilt_vs_accel_bias": ("roll/pitch vs accelerometer bias", (0, 1), "roll/pitch"),
+             "heading_vs_gyro_bias": ("heading vs gyro bias", (2,), "heading")}
 
 
 def _final_vs_truth(a: Analysis) -> dict:
@@ -38,6 +44,8 @@ def _final_vs_truth(a: Analysis) -> dict:
     for key, (unit, k) in units.items():
         est = d[key][-1] * k
         entry = {"unit": unit, "estimate": [float(v) for v in est]}
+        if out.has_sigma:
+            entry["sigma"] = [float(v) for v in out.diag_sigma[key][-1] * k]
         if tr is not None:
             if key == "lever_arm":
                 ref = np.asarray(tr.lever_arm, dtype=float) * k
@@ -49,6 +57,70 @@ def _final_vs_truth(a: Analysis) -> dict:
             entry["error"] = [float(v) for v in est - ref]
         res[key] = entry
     return res
+
+
+def _held_below(t: np.ndarray, v: np.ndarray, bound: float) -> float | None:
+    """First time from which ``v`` stays at or below ``bound`` to the end (None: not at the end)."""
+    bad = np.flatnonzero(v > bound)
+    if len(bad) == 0:
+        return float(t[0])
+    return None if bad[-1] == len(v) - 1 else float(t[bad[-1] + 1])
+
+
+def observability_summary(a: Analysis) -> dict:
+    """Per pair of the DIAG_OBSERVABILITY states: the prior variance left over the run and the
+    verdict; ``available`` false for a log without DIAG_SIGMA sets (older firmware)."""
+    out = a.out
+    if not out.has_sigma:
+        return {"available": False, "reason": "the log has no DIAG_SIGMA frames (firmware before protocol "
+                                              "v1.1), so the observability is not available"}
+    t = (out.sigma_tov_us - out.t0_us) / 1e6
+    left = out.var_left
+    late = t >= a.converge_s
+    short = not np.any(late)
+    if short:
+        late = t >= t[-1]
+    k0 = int(np.argmax(late))
+    sig = {k: out.diag_sigma[k][-1] for k in out.diag_sigma}
+    res: dict = {"available": True, "threshold_left": TOO_CALM_LEFT, "log_shorter_than_convergence": short,
+                 "pairs": {}}
+    for key, (label, idx, att) in OBS_PAIRS.items():
+        states = {VAR_LEFT_STATES[i]: {"at_convergence": float(left[k0, i]), "final": float(left[-1, i]),
+                                       "max_after_convergence": float(left[late, i].max()),
+                                       "min_after_convergence": float(left[late, i].min())} for i in idx}
+        worst = left[:, list(idx)].max(axis=1)
+        final = float(worst[-1])
+        too_calm = final > TOO_CALM_LEFT
+        entry = {"label": label, "states": states, "final_left": final, "too_calm": too_calm,
+                 "separated_from_s": _held_below(t, worst, TOO_CALM_LEFT)}
+        entry["verdict"] = _verdict(key, entry, sig, out)
+        res["pairs"][key] = entry
+    res["too_calm"] = [k for k, e in res["pairs"].items() if e["too_calm"]]
+    return res
+
+
+def _verdict(key: str, e: dict, sig: dict, out) -> str:
+    pct = ", ".join(f"{n} {100 * s['final']:.1f} %" for n, s in e["states"].items())
+    unit = np.degrees(out.sigma[-1]) if len(out.sigma) else None
+    if key == "tilt_vs_accel_bias":
+        bx, by = sig["accel_bias"][0], sig["accel_bias"][1]
+        what = (f"an accelerometer bias of its sigma ({1e3 * bx / G:.2f} mg x, {1e3 * by / G:.2f} mg y) reads as a "
+                f"roll error of {math.degrees(math.atan(bx / G)):.3f} deg and a pitch error of "
+                f"{math.degrees(math.atan(by / G)):.3f} deg")
+        own = "" if unit is None else f" (the unit's final 1 sigma: roll {unit[0]:.3f}, pitch {unit[1]:.3f} deg)"
+    else:
+        bz = math.degrees(sig["gyro_bias"][2]) * 3600.0
+        what = (f"a gyro bias of its sigma ({bz:.1f} deg/h) turns the heading by {bz / 60.0:.3f} deg per minute "
+                f"without a master heading")
+        own = "" if unit is None else f" (the unit's final heading 1 sigma: {unit[2]:.3f} deg)"
+    if e["too_calm"]:
+        return (f"Too calm: the motion did not separate {e['label'].replace(' vs ', ' from the ')} "
+                f"({pct} of the prior variance left at the end, more than {100 * TOO_CALM_LEFT:.0f} %). "
+                f"The {e['label'].split(' vs ')[0]} error is then bounded only by the prior: {what}; the reported "
+                f"sigma includes it{own}.")
+    since = e["separated_from_s"]
+    return (f"Separated: {pct} of the prior variance left at the end (at most {100 * TOO_CALM_LEFT:.0f} % "
+            f"from {since:.0f} s on); {what}{own}.")
 
 
 def build_summary(a: Analysis, inbound: LogScan | None, outbound: LogScan, plots: list[str]) -> dict:
@@ -79,6 +151,7 @@ def build_summary(a: Analysis, inbound: LogScan | None, outbound: LogScan, plots
         if a.sigma_at_out is not None:
             s["within_3sigma_percent"] = evaluate.sigma_consistency(
                 out.tov_us / 1e6, a.err, a.sigma_at_out, out.valid, converge_s=a.converge_s)
+    s["observability"] = observability_summary(a)
     s["estimates"] = _final_vs_truth(a)
     d = out.diag
     if len(out.diag_tov_us):
@@ -158,14 +231,16 @@ def summary_markdown(s: dict) -> str:
         for ax, v in s["unit_sigma_deg"].items():
             L.append(f"| {ax} | {v['mean']:.4f} | {v['max']:.4f} | {v['final']:.4f} |")
         L.append("")
+    L += _observability_markdown(s["observability"])
     if s["estimates"]:
         L += ["## Final estimates (last DIAG set)", "",
-              "| quantity | unit | estimate x, y, z | truth | error |", "|---|---|---|---|---|"]
+              "| quantity | unit | estimate x, y, z | 1 sigma | truth | error |", "|---|---|---|---|---|---|"]
         for k, e in s["estimates"].items():
             est = ", ".join(f"{v:+.4g}" for v in e["estimate"])
+            sg = ", ".join(f"{v:.3g}" for v in e["sigma"]) if "sigma" in e else "-"
             tru = ", ".join(f"{v:+.4g}" for v in e["truth"]) if "truth" in e else "-"
             err = ", ".join(f"{v:+.4g}" for v in e["error"]) if "error" in e else "-"
-            L.append(f"| {k.replace('_', ' ')} | {e['unit']} | {est} | {tru} | {err} |")
+            L.append(f"| {k.replace('_', ' ')} | {e['unit']} | {est} | {sg} | {tru} | {err} |")
         L += ["", "Mounting is the stern body against the master body (roll, pitch, heading), including "
                   "flexure; the lever arm is in the master body frame (x right, y forward, z up).", ""]
     if "health" in s:
@@ -203,6 +278,27 @@ def summary_markdown(s: dict) -> str:
           "## Plots", ""]
     L += [f"- [{p}]({p})" for p in s["plots"]]
     return "\n".join(L) + "\n"
+
+
+def _observability_markdown(o: dict) -> list[str]:
+    L = ["## Observability", ""]
+    if not o["available"]:
+        return L + [f"Not available: {o['reason']}.", ""]
+    L += [f"Fraction of each state's prior variance still left in the filter (DIAG_OBSERVABILITY; 100 % = "
+          f"the motion taught the filter nothing about it). A pair is too calm when more than "
+          f"{100 * o['threshold_left']:.0f} % is left at the end (its sigma not even halved)."
+          + (" The log is shorter than the convergence window: the values after convergence are the last ones."
+             if o["log_shorter_than_convergence"] else ""), "",
+          "| pair | state | at convergence | at end | max / min after convergence | at most the bound from |",
+          "|---|---|---|---|---|---|"]
+    for e in o["pairs"].values():
+        for n, st in e["states"].items():
+            L.append(f"| {e['label']} | {n} | {100 * st['at_convergence']:.1f} % | {100 * st['final']:.1f} % | "
+                     f"{100 * st['max_after_convergence']:.1f} / {100 * st['min_after_convergence']:.1f} % | "
+                     f"{_secs(e['separated_from_s'], '.0f')} |")
+    L.append("")
+    L += [f"- **{e['label']}**: {e['verdict']}" for e in o["pairs"].values()]
+    return L + [""]
 
 
 # --------------------------------------------------------------------------- CLI
@@ -281,6 +377,9 @@ def main(argv: list[str] | None = None) -> int:
               f"(RMS roll {acc['roll']['rms_deg']:.4f}, pitch {acc['pitch']['rms_deg']:.4f}, heading "
               f"{acc['heading']['rms_deg']:.4f} deg); 0.5 deg {'PASS' if s['pass_0p5_deg'] else 'FAIL'}, "
               f"0.1 deg {'PASS' if s['pass_0p1_deg'] else 'FAIL'}")
+    for e in s["observability"].get("pairs", {}).values():
+        if e["too_calm"]:
+            print(f"observability: {e['label']}: too calm ({100 * e['final_left']:.0f} % of the prior variance left)")
     print("time in mode: " + (", ".join(f"{k} {v:.1f} s" for k, v in s["time_in_mode_s"].items() if v) or "-"))
     print(f"report in {args.output}: summary.md, summary.json, {', '.join(s['plots'])}")
     return 0
