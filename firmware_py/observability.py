@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .quat import q2euler, qmul, rv2q
+from .quat import euler_jacobian
 from .state_blocks import BLOCKS
 
 # the blocks the DIAG_SIGMA set reports (state block name -> DiagSigma field)
@@ -52,19 +52,6 @@ def prior_variance(p0: np.ndarray, f: np.ndarray, q: np.ndarray, t_s: float) -> 
     return out
 
 
-def mounting_euler_jacobian(q_ms) -> np.ndarray:
-    """d(roll, pitch, heading)/d(mu) for the mounting ``C_true = C_hat (I + [mu x])`` (numeric)."""
-    e0 = np.array(q2euler(q_ms))
-    J = np.empty((3, 3))
-    for k in range(3):
-        v = [0.0, 0.0, 0.0]
-        v[k] = 1e-6
-        d = np.array(q2euler(qmul(q_ms, rv2q(*v)))) - e0
-        d = (d + math.pi) % (2 * math.pi) - math.pi
-        J[:, k] = d / 1e-6
-    return J
-
-
 def prior_uncertainty(cfg) -> dict[str, BlockUncertainty]:
     """Every reported block at its configured prior (a block the filter does not estimate, or
     before the filter starts): sigma from the block's initial variance, nothing learned."""
@@ -85,7 +72,7 @@ def filter_uncertainty(cfg, layout, P: np.ndarray, p0_diag: np.ndarray, f0_diag:
         prior = prior_variance(p0_diag[s], f0_diag[s], qc_diag[s], elapsed_s)
         left = tuple(float(v) for v in d[s] / np.maximum(prior, 1e-300))
         if b.name == "mount":       # the DIAG_MOUNTING angles are Euler angles of the mounting
-            J = mounting_euler_jacobian(q_ms)
+            J = euler_jacobian(q_ms, right=True)
             var = np.diag(J @ P[s, s] @ J.T)
         else:
             var = d[s]

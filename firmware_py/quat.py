@@ -119,14 +119,15 @@ def q2dcm(q) -> np.ndarray:
         [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
 
 
-def euler_jacobian(q) -> np.ndarray:
-    """d(roll, pitch, heading)/d(phi) for C_true = (I + [phi x]) C (numeric, 1e-6 rad)."""
+def euler_jacobian(q, right: bool = False) -> np.ndarray:
+    """d(roll, pitch, heading)/d(phi) for C_true = (I + [phi x]) C (numeric, 1e-6 rad); with
+    ``right``, for a rotation on the body side, C_true = C (I + [phi x]) (the mounting's)."""
     e0 = np.array(q2euler(q))
     J = np.empty((3, 3))
     for k in range(3):
         v = [0.0, 0.0, 0.0]
         v[k] = 1e-6
-        e1 = np.array(q2euler(qmul(rv2q(*v), q)))
+        e1 = np.array(q2euler(qmul(q, rv2q(*v)) if right else qmul(rv2q(*v), q)))
         d = e1 - e0
         d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
         d[0] = (d[0] + math.pi) % (2 * math.pi) - math.pi
