@@ -25,7 +25,8 @@ Two mechanisms, both pure and cheap (a few multiply-adds per filter step):
 * the antisymmetric part of a triad's full misalignment matrix is a rotation of the sensing axes
   against the case. Transfer alignment references the *sensor* axes to the master; the case (what
   the antenna is bolted to) differs by that rotation, which no motion reveals (it is a mounting
-  error the unit cannot calibrate itself). Its variance is added to every axis, never shrinking.
+  error the unit cannot calibrate itself). Its variance is added to every axis, never shrinking
+  (:func:`case_rotation_variance`).
 """
 from __future__ import annotations
 
@@ -121,6 +122,18 @@ def consider_tilt_variance(bias_var_now: tuple, bias_var_prior: tuple, unmodelle
     fr = [min(max(n / p, 0.0), 1.0) if p > 0.0 else 1.0 for n, p in zip(bias_var_now, bias_var_prior)]
     kappa = max(fr) if fr else 1.0
     return kappa * unmodelled_rad * unmodelled_rad
+
+
+def case_rotation_variance(element_sigma_rad: float) -> float:
+    """Per-axis variance (rad^2) of a triad's rotation against the case, from the 1-sigma of each
+    off-diagonal element of its full misalignment matrix (the preset's misalignment figure).
+
+    The matrix's antisymmetric part is the rotation: about axis k it is ``(m_ij - m_ji) / 2``;
+    with independent elements of 1-sigma ``m`` its variance is ``m^2 / 2``. (Issue 13's first
+    version added ``m^2`` per axis: twice that variance, measured 2-3x too large a reported sigma,
+    bench/results/consistency-default-*.md.)
+    """
+    return 0.5 * element_sigma_rad * element_sigma_rad
 
 
 def honest_sigma(sigma: tuple, inflation: float, tilt_consider_var: float,

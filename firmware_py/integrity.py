@@ -116,7 +116,8 @@ class AttitudeIntegrity:
             imu = ta.cfg.imu
             cv = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
                                                     self._p0_nabla, imu.accel_misalign_sigma)
-            terms = self._terms = (key, cv, imu.gyro_misalign_sigma ** 2, self.nis.inflation())
+            terms = self._terms = (key, cv, consistency.case_rotation_variance(imu.gyro_misalign_sigma),
+                                  self.nis.inflation())
         return consistency.honest_sigma(sig, terms[3], terms[1], terms[2])
 
     def converged(self, ta) -> bool:

@@ -78,3 +78,16 @@ def test_honest_sigma_calm_sea_consumer_case():
     assert 3 * math.degrees(r) > 0.3 and 3 * math.degrees(p) > 0.3
     assert math.degrees(h) == pytest.approx(math.hypot(0.05, 0.1), rel=1e-9)   # no tilt term
     assert honest_sigma((f, f, f), 2.0, 0.0) == pytest.approx((2 * f, 2 * f, 2 * f))
+
+
+def test_case_rotation_variance_is_the_antisymmetric_part_of_a_full_misalignment_matrix():
+    # a triad's full misalignment matrix with independent off-diagonal elements of 1-sigma m: the
+    # rotation of its axes against the case (its antisymmetric part) per axis, over many units
+    import numpy as np
+    from firmware_py.consistency import case_rotation_variance
+    m = math.radians(0.3)
+    rng = np.random.default_rng(13)
+    off = rng.standard_normal((20000, 3, 3)) * m
+    anti = 0.5 * (off - np.swapaxes(off, 1, 2))
+    angles = np.stack([anti[:, 2, 1], anti[:, 0, 2], anti[:, 1, 0]], axis=1)
+    assert np.var(angles, axis=0) == pytest.approx([case_rotation_variance(m)] * 3, rel=0.05)
