@@ -432,7 +432,7 @@ class TransferAlignment:
 
         # ---- health, then feedback
         x, P = self.kf.x, self.kf.P
-        ok = bool(np.all(np.isfinite(x))) and kalman.is_positive_definite(P)
+        ok = bool(np.isfinite(x).all()) and kalman.is_positive_definite(P)
         if not ok:
             self._safe_restart(m, "covariance not positive definite or state not finite: "
                                   "filter reset")
@@ -444,9 +444,9 @@ class TransferAlignment:
             self.healthy = True
             self._feedback(x, t_eval)
         self._updates += 1
-        res = UpdateResult(t_eval, tuple(float(v) for v in info.innovation), float(info.nis[0]),
+        res = UpdateResult(t_eval, tuple(info.innovation.tolist()), float(info.nis[0]),
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),
-                           tuple(float(v) for v in info.r_ratio), ok)
+                           tuple(info.r_ratio.tolist()), ok)
         self._last_update = res
         return res
 
@@ -454,11 +454,14 @@ class TransferAlignment:
         """Corrections a sane filter cannot produce in one step (a broken one can: 'paper')."""
         L, cfg = self.layout, self.cfg
         lim = self._limits
-        if lim is None:
-            lim = self._limits = [(s, b.bound(cfg)) for b, s in L.blocks if b.bound is not None]
-        for sl, bound in lim:
-            if np.max(np.abs(x[sl])) > bound:
-                return False
+        if lim is None:     # per state: its block's bound (inf: none); one comparison per step
+            lim = np.full(L.n, np.inf)
+            for b, s in L.blocks:
+                if b.bound is not None:
+                    lim[s] = b.bound(cfg)
+            self._limits = lim
+        if (np.abs(x) > lim).any():
+            return False
         # the delay estimate itself must stay within the master age the loop accepts
         if L.delay is not None and abs(self.errors.delay + float(x[L.delay][0])) > cfg.max_master_age_s:
             return False

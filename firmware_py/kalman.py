@@ -225,17 +225,18 @@ class RobustSageHusa(KalmanFilter):
     def update(self, z, H, R):
         if self.ratio is None:
             self.ratio = np.ones(z.size)
-        r0 = np.diag(R)
+        r0 = R.diagonal()          # .diagonal(): np.diag's Python wrapper costs more than the work
         r_use = r0 * self.ratio
         e = z - H @ self.x
         HPH = H @ self.P @ H.T
-        S = HPH + np.diag(r_use)
+        r_mat = np.diag(r_use)
+        S = HPH + r_mat
         nis = tuple(_nis(e[g], S[g, g]) for g in GROUPS)
         accepted = tuple(bool(v <= gt) for v, gt in zip(nis, self.gate))  # NaN -> rejected
         # ---- R adaptation (uses every innovation: they are the evidence about R)
         d = (1.0 - self.b) / (1.0 - self.b ** (self.k + 1 + self.prior_count))
-        s_diag = np.diag(S)
-        hph = np.diag(HPH)
+        s_diag = S.diagonal()
+        hph = HPH.diagonal()
         e2 = np.minimum(e * e, self.clip * s_diag)
         est = (1.0 - d) * r_use + d * (e2 - hph)
         ok = est > 0.0                      # a negative variance estimate is never used
@@ -246,7 +247,7 @@ class RobustSageHusa(KalmanFilter):
         if len(rows) < z.size:
             self.rejected += sum(1 for a in accepted if not a)
         if len(rows) == z.size:     # the usual case: no fancy indexing copies
-            self._joseph(H, np.diag(r_use), e)
+            self._joseph(H, r_mat, e)
         elif rows:
             idx = np.array(rows)
             self._joseph(H[idx], np.diag(r_use[idx]), e[idx])
@@ -265,7 +266,7 @@ def make_filter(name: str, x0, P0, **kw):
 
 
 def is_positive_definite(P: np.ndarray) -> bool:
-    if not np.all(np.isfinite(P)):
+    if not np.isfinite(P).all():
         return False
     try:
         np.linalg.cholesky(P)

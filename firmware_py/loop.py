@@ -55,6 +55,11 @@ WARM_SIGMA_SCALE = 0.3                 # warm start: prior sigmas of stored moun
 # is meant to reject (1 deg).
 DIVERGED_ATT = 5.0 * DEG
 DIVERGED_HOLD_US = 10_000_000
+_ALIGNED, _MASTER_OK, _IMU_OK, _COASTING, _FAULT, _TIME_INVALID, _WARM_START, _INCONSISTENT = (
+    int(f) for f in (SternStatus.ALIGNED, SternStatus.MASTER_OK, SternStatus.IMU_OK, SternStatus.COASTING,
+                     SternStatus.FAULT, SternStatus.TIME_INVALID, SternStatus.WARM_START,
+                     SternStatus.INCONSISTENT))
+_SOLUTION_MODES = frozenset((Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING))   # outputs carry the attitude
 
 
 @dataclass
@@ -147,6 +152,10 @@ class Firmware:
         self._last_master: MasterNav | None = None
         self._last_master_rx_us: int | None = None
         self._position: MasterPosition | None = None
+        # (engine, reported sigma, integrity verdict) of the current estimate: asked per tick (the
+        # ALIGNED rule) and per output, it changes only when the engine or the integrity monitor
+        # is fed (every such call below drops it): computed once per IMU sample, not 2-3 times
+        self._judged: tuple | None = None
         # send time of the first IMU-driven output (where a live latency measurement starts);
         # the host measures the latencies themselves (LiveStats.latencies_us)
         self.first_output_us: int | None = None
@@ -238,6 +247,7 @@ class Firmware:
         if kind is MasterPosition:
             self._position = result
             if self.ta is not None:
+                self._judged = None
                 self.ta.on_position(result.lat, result.lon, result.height)
             return []
         # our own outputs echoed back, or other data sets: not for us
@@ -320,6 +330,7 @@ class Firmware:
         if gid is not None and gid.grade is None:
             gid.push(s.tov_us, s.gyro, s.accel)
         if self.ta is not None:
+            self._judged = None
             self.ta.on_imu(s.tov_us, s.gyro, s.accel)
             if self.modes.mode is Mode.FAULT and self.ta.healthy:
                 self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
@@ -374,12 +385,14 @@ class Firmware:
         if self.modes.mode is Mode.COASTING:
             # a short master gap (a lost set or two) should not cost the ALIGNED state
             self.modes.master_back(now_us, self._sigma_good())
+        self._judged = None
         result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
         if not self.ta.offered:              # skipped before the filter: nothing to follow up
             return
         if result is not None:
             self.stats.updates += 1
             self.integrity.on_update(result)
+            self._judged = None
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
@@ -421,8 +434,10 @@ class Firmware:
                 self._event(now_us, f"calibration not usable ({exc}): cold start")
                 self.ta = TransferAlignment(self._alignment_config())
         p = self._position
+        self._judged = None
         self.ta.start(self._last_imu.tov_us, meas, p.lat, p.lon, p.height)
         self.integrity.start(self.ta)
+        self._judged = None
         self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
 
     def _alignment_config(self, warm: bool = False) -> AlignmentConfig:
@@ -459,8 +474,16 @@ class Firmware:
         if self.modes.mode in (Mode.FINE, Mode.ALIGNED) and self._master_lost(now_us):
             self._set_mode(now_us, Mode.COASTING, "master data lost: free inertial")
 
+    def _judgement(self):
+        """(reported sigma, :class:`IntegrityState`) of the running engine's estimate now."""
+        j = self._judged
+        if j is None or j[0] is not self.ta:
+            sig = self.integrity.sigma(self.ta)
+            j = self._judged = (self.ta, sig, self.integrity.assess(sig))
+        return j[1], j[2]
+
     def _sigma_good(self) -> bool:
-        return self.integrity.assess(self.integrity.sigma(self.ta)).aligned_ok
+        return self._judgement()[1].aligned_ok
 
     def _check_aligned(self, now_us: int) -> None:
         if self.ta is None or self.modes.mode not in (Mode.FINE, Mode.ALIGNED):
@@ -469,25 +492,27 @@ class Firmware:
 
     # ------------------------------------------------------------------ outputs
 
-    def _status(self, now_us: int) -> SternStatus:
-        st = SternStatus(0)
-        if self.modes.mode is Mode.ALIGNED:
-            st |= SternStatus.ALIGNED
+    def _status(self, now_us: int, st: int = 0) -> SternStatus:
+        """The status word: ``st`` (bits decided by the caller) plus the state and event flags."""
+        # plain int bit operations (an IntFlag "|" costs a microsecond each), one SternStatus at the end
+        mode = self.modes.mode
+        if mode is Mode.ALIGNED:
+            st |= _ALIGNED
         if not self._master_lost(now_us):
-            st |= SternStatus.MASTER_OK
+            st |= _MASTER_OK
         if self._last_imu_rx_us is not None and now_us - self._last_imu_rx_us <= self._imu_timeout_us:
-            st |= SternStatus.IMU_OK
-        if self.modes.mode is Mode.COASTING:
-            st |= SternStatus.COASTING
-        if self.modes.mode is Mode.FAULT:
-            st |= SternStatus.FAULT
+            st |= _IMU_OK
+        if mode is Mode.COASTING:
+            st |= _COASTING
+        elif mode is Mode.FAULT:
+            st |= _FAULT
         if self.health.overruns != self._overruns_seen:
             self._overruns_seen = self.health.overruns
             self.flags.mark(SternStatus.OVERRUN, now_us)
         if not self.time.valid:
-            st |= SternStatus.TIME_INVALID
+            st |= _TIME_INVALID
         if self.warm_start:
-            st |= SternStatus.WARM_START
+            st |= _WARM_START
         return self.flags.word(now_us, st)     # plus the event flags raised within the last second
 
     def _emit_output(self, now_us: int, imu_driven: bool) -> list[tuple[int, bytes]]:
@@ -503,24 +528,23 @@ class Firmware:
         valid = False
         roll = pitch = heading = 0.0
         rate = (0.0, 0.0, 0.0)
-        judged = self.integrity.assess(None)
-        if ta is not None and imu_driven and self.modes.mode in (Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING):
-            sol = ta.solution(tov)
-            roll, pitch, heading = sol.attitude
-            rate = sol.rate
-            values = (roll, pitch, heading) + tuple(rate)
-            if all(math.isfinite(v) for v in values):
-                judged = self.integrity.assess(self.integrity.sigma(ta))
+        judged = None
+        if ta is not None and imu_driven and self.modes.mode in _SOLUTION_MODES:
+            roll, pitch, heading = ta.attitude_at(tov)
+            rate = ta.rate_body()
+            fin = math.isfinite
+            if fin(roll) and fin(pitch) and fin(heading) and fin(rate[0]) and fin(rate[1]) and fin(rate[2]):
+                judged = self._judgement()[1]
                 valid = (judged.att_valid
                          and not self.modes.coasted_longer_than(now_us, self._coast_max_us)
                          and not self.flags.recent(SternStatus.FAULT, now_us))
             else:  # never let a NaN reach the bus
                 roll = pitch = heading = 0.0
                 rate = (0.0, 0.0, 0.0)
+        if judged is None:
+            judged = self.integrity.assess(None)
         heading = heading % (2.0 * math.pi)
-        status = self._status(now_us)
-        if judged.inconsistent:
-            status |= SternStatus.INCONSISTENT
+        status = self._status(now_us, _INCONSISTENT if judged.inconsistent else 0)
         out = SternOutput(tov_us=tov, roll=roll, pitch=pitch, heading=heading, rate_body=rate,
                           mode=self.modes.mode, status=status, att_valid=valid,
                           rp_integrity=judged.roll_pitch, heading_integrity=judged.heading)
@@ -530,11 +554,11 @@ class Firmware:
         if self.ta is None:
             big = self._max_sigma * 3
             return SternAccuracy(big, big, big)
-        return SternAccuracy(*self.integrity.sigma(self.ta))
+        return SternAccuracy(*self._judgement()[0])
 
     def attitude_sigma(self) -> tuple[float, float, float]:
         """The (roll, pitch, heading) 1-sigma the unit reports now (rad; nan before alignment)."""
-        return self.integrity.sigma(self.ta) if self.ta is not None else (math.nan,) * 3
+        return self._judgement()[0] if self.ta is not None else (math.nan,) * 3
 
     def _diagnostics(self) -> Diagnostics:
         return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,

@@ -21,10 +21,11 @@ class StatusFlags:
         t = self.last[flag]
         return t is not None and now_us - t <= self.hold_us
 
-    def word(self, now_us: int, steady: SternStatus = SternStatus(0)) -> SternStatus:
+    def word(self, now_us: int, steady: SternStatus | int = 0) -> SternStatus:
         """``steady`` (state flags) plus every event flag raised within the hold time."""
-        st = steady
+        st = int(steady)        # int bit operations: this runs for every output
+        hold = self.hold_us
         for flag, t in self.last.items():
-            if t is not None and now_us - t <= self.hold_us:
-                st |= flag
-        return st
+            if t is not None and now_us - t <= hold:
+                st |= flag.value
+        return SternStatus(st)
