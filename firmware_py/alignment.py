@@ -270,12 +270,13 @@ class TransferAlignment:
             d = np.diag(J @ self.kf.P[L.phi, L.phi] @ J.T)
             eps2 = float(np.mean(np.diag(self.kf.P)[L.eps]))
             self._sigma_cache = (key, tuple(float(max(x, 0.0)) for x in d), eps2)
-        _, var, eps2 = self._sigma_cache
+        _, (vr, vp, vh), eps2 = self._sigma_cache
         # growth since the last filter step (master gap / coasting): ARW plus the gyro-bias
         # uncertainty integrated over the gap
         t = max((self._t_imu - self._t_filter) * 1e-6, 0.0)
         grow = self.cfg.imu.gyro_arw ** 2 * t + eps2 * t * t
-        return tuple(math.sqrt(v + grow) for v in var)
+        sqrt = math.sqrt        # per output and tick: no generator
+        return (sqrt(vr + grow), sqrt(vp + grow), sqrt(vh + grow))
 
     def estimates(self) -> Estimates:
         r = self._last_update

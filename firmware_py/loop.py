@@ -177,7 +177,14 @@ class Firmware:
     def on_frame(self, now_us: int, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
         """Handle one received frame; returns the frames to send now. Never raises."""
         try:
-            return self._on_frame(now_us, can_id, data)
+            # the common case inline (one call fewer per frame): a frame the guard lets through alone
+            self.stats.frames += 1
+            self._clock_us = now_us
+            admitted = self._inbound.admit(now_us, can_id, data)
+            if admitted is None:
+                off = self.time.offset_us       # ShipTimeBase.now, inlined
+                return self._decode(now_us, can_id, data, now_us if off is None else now_us - off)
+            return self._on_admitted(now_us, admitted)
         except Exception as exc:   # noqa: BLE001 - a unit at sea must keep running; counted, flagged
             self._internal_error(now_us, exc)
             return []
@@ -213,14 +220,10 @@ class Firmware:
         except Exception:   # noqa: BLE001 - the last line of defence must not raise either
             self.ta = None
 
-    def _on_frame(self, now_us: int, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
-        self.stats.frames += 1
-        self._clock_us = now_us
+    def _on_admitted(self, now_us: int, admitted: list) -> list[tuple[int, bytes]]:
+        """The frames the replay guard released (held-back ones first), and its replays counted."""
         # unwrap times of validity against ship time (the clock until the IMU has taught us the offset)
         ship_now = self.time.now(now_us)
-        admitted = self._inbound.admit(now_us, can_id, data)
-        if admitted is None:
-            return self._decode(now_us, can_id, data, ship_now)
         for _ in self._inbound.drain_replays():
             self._count(Reject.COUNTER)     # a replayed frame
         out: list[tuple[int, bytes]] = []
@@ -230,17 +233,18 @@ class Firmware:
 
     def _decode(self, now_us: int, can_id: int, data: bytes, ship_now: int) -> list[tuple[int, bytes]]:
         result = self.codec.decode(can_id, data, ship_now)
-        if result is None or not isinstance(result, Rejection) or result.reason is Reject.INCOMPLETE:
-            # accepted by the codec (an INCOMPLETE rejection still accepted this frame)
+        if result is None:          # accepted, its set not complete yet (most frames)
             self._inbound.accepted(now_us, can_id, data)
-        if result is None:
             return []
         kind = type(result)     # exact types: the codec builds these classes, never subclasses
-        if kind is ImuSample:
-            return self._on_imu(now_us, result)
         if kind is Rejection:
+            if result.reason is Reject.INCOMPLETE:      # an INCOMPLETE rejection still accepted this frame
+                self._inbound.accepted(now_us, can_id, data)
             self._count(result.reason)
             return []
+        self._inbound.accepted(now_us, can_id, data)
+        if kind is ImuSample:
+            return self._on_imu(now_us, result)
         if kind is MasterNav:
             self._on_master(now_us, result)
             return []
@@ -385,10 +389,10 @@ class Firmware:
         if self.modes.mode is Mode.COASTING:
             # a short master gap (a lost set or two) should not cost the ALIGNED state
             self.modes.master_back(now_us, self._sigma_good())
-        self._judged = None
         result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
         if not self.ta.offered:              # skipped before the filter: nothing to follow up
-            return
+            return                           # (nor any change to the estimate: _judged stands)
+        self._judged = None
         if result is not None:
             self.stats.updates += 1
             self.integrity.on_update(result)
