@@ -16,12 +16,19 @@ from __future__ import annotations
 import argparse
 import filecmp
 import json
+import math
 import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from bench.common import machine_info, machine_markdown, write_section
+from bench.profile_replay import log_span_s
+from bench.speed import TARGETS
+
+_TARGET_X = TARGETS["replay_x_realtime"]
 
 _LIVE = """
 import json, sys
@@ -38,6 +45,11 @@ if {rate}:
                                  for row in rt["compressed"]]
 print("RESULT " + json.dumps(out))
 """
+
+
+def _commit(tree: Path) -> str:
+    res = subprocess.run(["git", "-C", str(tree), "log", "-1", "--format=%h %s"], capture_output=True, text=True)
+    return res.stdout.strip()[:72] if res.returncode == 0 else "?"
 
 
 def _load() -> float:
@@ -98,6 +110,80 @@ def live_pair(trees: dict[str, Path], live_s: float, repeats: int, rate: bool) -
     return rows
 
 
+def _median(xs):
+    xs = sorted(xs)
+    n = len(xs)
+    return math.nan if n == 0 else (xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2]))
+
+
+def report_markdown(result: dict, command: str, machine: str, ship_s: float | None) -> str:
+    """The BENCHMARKS.md section: every figure with its load, medians and new/base ratios."""
+    L = ["## Speed, side by side (`python -m bench.side_by_side`)\n", f"Command: `{command}`  ",
+         f"Machine: {machine}  ", f"Run {result['started']}; base `{result['commits']['base']}`, "
+         f"new `{result['commits']['new']}`. Each pair ran base then new, one after the other, so both saw "
+         "the same load (1-minute load average given with every figure).\n"]
+    rp = result.get("replay")
+    if rp:
+        L.append(f"### Whole-process replay (`shipatt replay`, {ship_s:.0f} s of log)\n" if ship_s else
+                 "### Whole-process replay (`shipatt replay`)\n")
+        L.append("| pair | base wall s | base CPU s | base RSS MB | new wall s | new CPU s | new RSS MB | outputs | load |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        pairs = {}
+        for r in rp:
+            pairs.setdefault(r["repeat"], {})[r["tree"]] = r
+        for k, pr in sorted(pairs.items()):
+            b, n = pr["base"], pr["new"]
+            L.append(f"| {k} | {b['wall_s']:.2f} | {b['cpu_s']:.2f} | {b['rss_mb']:.1f} | {n['wall_s']:.2f} | "
+                     f"{n['cpu_s']:.2f} | {n['rss_mb']:.1f} | {'identical' if n['outputs_identical'] else '**differ**'} | "
+                     f"{b['load']:.1f} / {n['load']:.1f} |")
+        med = {t: {f: _median([r[f] for r in rp if r["tree"] == t]) for f in ("wall_s", "cpu_s", "rss_mb")}
+               for t in ("base", "new")}
+        b, n = med["base"], med["new"]
+        L.append(f"| **median** | **{b['wall_s']:.2f}** | **{b['cpu_s']:.2f}** | {b['rss_mb']:.1f} | "
+                 f"**{n['wall_s']:.2f}** | **{n['cpu_s']:.2f}** | {n['rss_mb']:.1f} | | |")
+        line = f"\nnew/base: **{b['cpu_s'] / n['cpu_s']:.2f}x less CPU**, {b['wall_s'] / n['wall_s']:.2f}x less wall time"
+        if ship_s:
+            line += (f"; by CPU time {ship_s / b['cpu_s']:.0f}x -> **{ship_s / n['cpu_s']:.0f}x real time** "
+                     f"(target {_TARGET_X:.0f}x)")
+        L.append(line + ".\n")
+    lv = result.get("live")
+    if lv:
+        L.append("### Live loop (`bench.speed.live_loop`, virtual bus, real time; one run per tree and pair)\n")
+        L.append("| pair | tree | firmware CPU % | busy % | latency p50 / p99 / max us | processing p99 us | "
+                 "overruns | lost | load |")
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        for r in lv:
+            la = r["latency_us"]
+            L.append(f"| {r['repeat']} | {r['tree']} | {100 * r['cpu_frac']:.2f} | {100 * r['busy_frac']:.2f} | "
+                     f"{la['p50']:.0f} / {la['p99']:.0f} / {la['max']:.0f} | {r['processing_us']['p99']:.0f} | "
+                     f"{r['overruns']} | {r['lost']} | {r['load']:.1f} |")
+        for t in ("base", "new"):
+            rs = [r for r in lv if r["tree"] == t]
+            L.append(f"| median | {t} | {100 * _median([r['cpu_frac'] for r in rs]):.2f} | "
+                     f"{100 * _median([r['busy_frac'] for r in rs]):.2f} | "
+                     f"{_median([r['latency_us']['p50'] for r in rs]):.0f} / "
+                     f"{_median([r['latency_us']['p99'] for r in rs]):.0f} / "
+                     f"{_median([r['latency_us']['max'] for r in rs]):.0f} | "
+                     f"{_median([r['processing_us']['p99'] for r in rs]):.0f} | "
+                     f"{_median([r['overruns'] for r in rs]):.0f} | {_median([r['lost'] for r in rs]):.0f} | |")
+        rates = [r for r in lv if "rate" in r]
+        if rates:
+            L.append("\nHighest sustained inbound rate (`bench.speed.max_rate`, steps of 4 s, first loss ends the "
+                     "steps; all-firmware traffic compressed in time k x, and padded with foreign-id frames):\n")
+            L.append("| tree | all-firmware frames/s sustained | first step with loss | padded frames/s sustained | load |")
+            L.append("|---|---|---|---|---|")
+            for r in rates:
+                rt = r["rate"]
+                lossy = [row for row in rt["compressed"] if row["lost"] > 0]
+                first = (f"k={lossy[0]['scale']}: {lossy[0]['offered_fps']:.0f} frames/s, {lossy[0]['lost']} lost"
+                         if lossy else "none")
+                L.append(f"| {r['tree']} | {rt['max_sustained_compressed_fps']:.0f} | {first} | "
+                         f"{rt['max_sustained_padded_fps']:.0f}{'' if rt['padded_limit_reached'] else ' (no loss at the top step)'} | "
+                         f"{r['load']:.1f} |")
+        L.append("")
+    return "\n".join(L)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.side_by_side", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -109,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live-repeats", type=int, default=2, help="live pairs (default 2)")
     ap.add_argument("--rate", action="store_true", help="also the highest sustained frame rate (first live pair)")
     ap.add_argument("-o", "--output", help="JSON file for every figure")
+    ap.add_argument("--markdown", help="markdown file whose speed-side-by-side section is rewritten "
+                                       "(e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
     trees = {"base": Path(args.base).resolve(), "new": Path(args.new).resolve()}
     for name, tree in trees.items():
@@ -118,7 +206,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--log {args.log}: no such file")
     if args.output and os.path.exists(args.output):
         ap.error(f"-o {args.output}: exists (not overwritten)")
-    result: dict = {"trees": {k: str(v) for k, v in trees.items()}, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    result: dict = {"trees": {k: str(v) for k, v in trees.items()},
+                    "commits": {k: _commit(v) for k, v in trees.items()},
+                    "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    info = machine_info()
     with tempfile.TemporaryDirectory() as tmp:
         if args.log:
             result["replay"] = replay_pair(trees, os.path.abspath(args.log), args.repeats, Path(tmp))
@@ -126,6 +217,11 @@ def main(argv: list[str] | None = None) -> int:
         result["live"] = live_pair(trees, args.live_seconds, args.live_repeats, args.rate)
     if args.output:
         Path(args.output).write_text(json.dumps(result, indent=1))
+    if args.markdown:
+        ship_s = log_span_s(args.log) if args.log else None
+        cmd = "python -m bench.side_by_side " + " ".join(argv if argv is not None else sys.argv[1:])
+        write_section(Path(args.markdown), "speed-side-by-side", report_markdown(result, cmd, machine_markdown(info), ship_s))
+        print(f"wrote {args.markdown} (speed-side-by-side section)")
     return 0
 
 

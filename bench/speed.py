@@ -40,7 +40,8 @@ RX_QUEUE_FRAMES = 256        # bounded firmware receive queue for the loss crite
 FOREIGN_ID = 0x7F0           # filler frames: an id the protocol does not use
 FULL_BUS_FPS = 4000.0        # 500 kbit/s fully loaded, ~125 bit frames
 RATE_TOLERANCE = 0.98        # an offered rate within 2 % of the step's target counts as the target
-TARGETS = {"replay_x_realtime": 100.0, "live_cpu_frac": 0.15, "p99_latency_ms": 2.0,
+# issue 17's targets (the issue-4 ones were 100x, 15 % and 2 ms)
+TARGETS = {"replay_x_realtime": 300.0, "live_cpu_frac": 0.05, "p99_latency_ms": 1.0,
            "sustained_fps": FULL_BUS_FPS}
 
 
@@ -482,15 +483,16 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
     L.append("### Targets\n")
     L.append("| target | measured (median) | verdict |")
     L.append("|---|---|---|")
-    L.append(f"| replay >= 100x real time | {x:.0f}x | "
-             f"{_verdict(x >= 100, '' if x >= 100 else f'short by {100 * (1 - x / 100):.0f} %: needs {100 / x:.2f}x faster')} |")
+    tx, tc, tl = TARGETS["replay_x_realtime"], TARGETS["live_cpu_frac"], TARGETS["p99_latency_ms"]
+    L.append(f"| replay >= {tx:.0f}x real time | {x:.0f}x | "
+             f"{_verdict(x >= tx, '' if x >= tx else f'short by {100 * (1 - x / tx):.0f} %: needs {tx / x:.2f}x faster')} |")
     ls = lv["summary"]
     cpu = ls["cpu_frac"]["median"]
-    L.append(f"| live CPU <= 15 % of one core | {100 * cpu:.1f} % | "
-             f"{_verdict(cpu <= 0.15, '' if cpu <= 0.15 else f'over by {100 * (cpu - 0.15):.1f} points')} |")
+    L.append(f"| live CPU <= {100 * tc:.0f} % of one core | {100 * cpu:.1f} % | "
+             f"{_verdict(cpu <= tc, '' if cpu <= tc else f'over by {100 * (cpu - tc):.1f} points')} |")
     p99 = ls["latency_p99_us"]["median"] / 1e3
-    L.append(f"| p99 latency <= 2 ms | {p99:.2f} ms | "
-             f"{_verdict(p99 <= 2.0, '' if p99 <= 2.0 else f'over by {p99 - 2.0:.2f} ms')} |")
+    L.append(f"| p99 latency <= {tl:g} ms | {p99:.2f} ms | "
+             f"{_verdict(p99 <= tl, '' if p99 <= tl else f'over by {p99 - tl:.2f} ms')} |")
     sc, sp_ = rt["max_sustained_compressed_fps"], rt["max_sustained_padded_fps"]
     full = FULL_BUS_FPS * RATE_TOLERANCE
     met = sc >= full and sp_ >= full

@@ -243,14 +243,14 @@ class RobustSageHusa(KalmanFilter):
         new_ratio = np.where(ok, est / r0, self.ratio)
         self.ratio = np.clip(new_ratio, self.r_floor, self.r_ceiling)
         # ---- gated Joseph update with the rows accepted
-        rows = [i for g, a in zip(GROUPS, accepted) if a for i in range(g.start, g.stop)]
-        if len(rows) < z.size:
-            self.rejected += sum(1 for a in accepted if not a)
-        if len(rows) == z.size:     # the usual case: no fancy indexing copies
+        if all(accepted):           # the usual case (GROUPS cover z): no index lists, no fancy indexing copies
             self._joseph(H, r_mat, e)
-        elif rows:
-            idx = np.array(rows)
-            self._joseph(H[idx], np.diag(r_use[idx]), e[idx])
+        else:
+            rows = [i for g, a in zip(GROUPS, accepted) if a for i in range(g.start, g.stop)]
+            self.rejected += sum(1 for a in accepted if not a)
+            if rows:
+                idx = np.array(rows)
+                self._joseph(H[idx], np.diag(r_use[idx]), e[idx])
         self.k += 1
         return UpdateInfo(e, nis, accepted, self.ratio.copy())
 

@@ -49,16 +49,22 @@ def build_H(layout: StateLayout, c_nm: np.ndarray, omega_m, c_ns: np.ndarray, a_
     """Measurement matrix (6 x n) for the state layout; ``out`` is reused when given."""
     L = layout
     H = out if out is not None else np.zeros((N_MEAS, L.n))
-    H[:] = 0.0
-    H[VEL, L.dv] = np.eye(3)
-    H[ATT, L.phi] = np.eye(3)
+    # element and slice stores, no temporaries (np.eye, asarray): this runs every filter step
+    H.fill(0.0)
+    dv, ph = L.dv.start, L.phi.start
+    H[0, dv] = H[1, dv + 1] = H[2, dv + 2] = 1.0
+    H[3, ph] = H[4, ph + 1] = H[5, ph + 2] = 1.0
     if L.lever is not None and h_variant == "full":
         H[VEL, L.lever] = c_nm @ skew3(omega_m)
-    if L.mount is not None:
-        H[ATT, L.mount] = -c_ns
-    if L.flex is not None:
-        H[ATT, L.flex] = -c_ns
+    if L.mount is not None or L.flex is not None:
+        minus_c = -c_ns
+        if L.mount is not None:
+            H[ATT, L.mount] = minus_c
+        if L.flex is not None:
+            H[ATT, L.flex] = minus_c
     if L.delay is not None:
-        H[VEL, L.delay] = np.asarray(a_n, dtype=float).reshape(3, 1)
-        H[ATT, L.delay] = -np.asarray(w_ns_n, dtype=float).reshape(3, 1)
+        d = L.delay.start
+        H[VEL, d] = a_n
+        wx, wy, wz = w_ns_n
+        H[ATT, d] = (-wx, -wy, -wz)
     return H
