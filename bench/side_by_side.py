@@ -48,8 +48,8 @@ print("RESULT " + json.dumps(out))
 
 
 def _commit(tree: Path) -> str:
-    res = subprocess.run(["git", "-C", str(tree), "log", "-1", "--format=%h %s"], capture_output=True, text=True)
-    return res.stdout.strip()[:72] if res.returncode == 0 else "?"
+    res = subprocess.run(["git", "-C", str(tree), "log", "-1", "--format=%h"], capture_output=True, text=True)
+    return res.stdout.strip() if res.returncode == 0 else "?"
 
 
 def _load() -> float:
@@ -141,7 +141,9 @@ def report_markdown(result: dict, command: str, machine: str, ship_s: float | No
         b, n = med["base"], med["new"]
         L.append(f"| **median** | **{b['wall_s']:.2f}** | **{b['cpu_s']:.2f}** | {b['rss_mb']:.1f} | "
                  f"**{n['wall_s']:.2f}** | **{n['cpu_s']:.2f}** | {n['rss_mb']:.1f} | | |")
-        line = f"\nnew/base: **{b['cpu_s'] / n['cpu_s']:.2f}x less CPU**, {b['wall_s'] / n['wall_s']:.2f}x less wall time"
+        line = (f"\nbase/new: **{b['cpu_s'] / n['cpu_s']:.2f}x less CPU** for the same output; wall time base/new "
+                f"{b['wall_s'] / n['wall_s']:.2f} (with the load above the core count the wall time is mostly waiting "
+                "for a core)")
         if ship_s:
             line += (f"; by CPU time {ship_s / b['cpu_s']:.0f}x -> **{ship_s / n['cpu_s']:.0f}x real time** "
                      f"(target {_TARGET_X:.0f}x)")
@@ -187,8 +189,10 @@ def report_markdown(result: dict, command: str, machine: str, ship_s: float | No
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.side_by_side", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("base", help="source tree of the base commit (with its own .venv)")
-    ap.add_argument("new", help="source tree of the new commit (with its own .venv)")
+    ap.add_argument("base", nargs="?", help="source tree of the base commit (with its own .venv)")
+    ap.add_argument("new", nargs="?", help="source tree of the new commit (with its own .venv)")
+    ap.add_argument("--from", dest="from_json", metavar="JSON",
+                    help="no runs: render --markdown from the JSON of an earlier run (-o)")
     ap.add_argument("--log", help="inbound candump log for the replay figures (none: no replay)")
     ap.add_argument("--repeats", type=int, default=3, help="replay pairs (default 3)")
     ap.add_argument("--live-seconds", type=float, default=0.0, help="live run length, s (0: no live runs)")
@@ -198,6 +202,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--markdown", help="markdown file whose speed-side-by-side section is rewritten "
                                        "(e.g. BENCHMARKS.md)")
     args = ap.parse_args(argv)
+    if args.from_json:
+        return _render(args, argv)
+    if not (args.base and args.new):
+        ap.error("give BASE_TREE and NEW_TREE (or --from JSON)")
     trees = {"base": Path(args.base).resolve(), "new": Path(args.new).resolve()}
     for name, tree in trees.items():
         if not Path(_python(tree)).exists():
@@ -215,13 +223,30 @@ def main(argv: list[str] | None = None) -> int:
             result["replay"] = replay_pair(trees, os.path.abspath(args.log), args.repeats, Path(tmp))
     if args.live_seconds > 0:
         result["live"] = live_pair(trees, args.live_seconds, args.live_repeats, args.rate)
+    result["machine"] = machine_markdown(info)
+    result["command"] = "python -m bench.side_by_side " + " ".join(argv if argv is not None else sys.argv[1:])
+    result["ship_s"] = log_span_s(args.log) if args.log else None
     if args.output:
         Path(args.output).write_text(json.dumps(result, indent=1))
     if args.markdown:
-        ship_s = log_span_s(args.log) if args.log else None
-        cmd = "python -m bench.side_by_side " + " ".join(argv if argv is not None else sys.argv[1:])
-        write_section(Path(args.markdown), "speed-side-by-side", report_markdown(result, cmd, machine_markdown(info), ship_s))
-        print(f"wrote {args.markdown} (speed-side-by-side section)")
+        _write_markdown(Path(args.markdown), result)
+    return 0
+
+
+def _write_markdown(path: Path, result: dict) -> None:
+    write_section(path, "speed-side-by-side",
+                  report_markdown(result, result["command"], result["machine"], result["ship_s"]))
+    print(f"wrote {path} (speed-side-by-side section)")
+
+
+def _render(args, argv) -> int:
+    try:
+        result = json.loads(Path(args.from_json).read_text())
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"--from {args.from_json}: not a side-by-side result ({exc})")
+    if not args.markdown or not isinstance(result, dict) or "command" not in result:
+        raise SystemExit(f"--from {args.from_json}: needs --markdown FILE and a JSON written by -o")
+    _write_markdown(Path(args.markdown), result)
     return 0
 
 
