@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Callable, Iterable
 
+from drivers.logframes import LogFrames
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Reject
 from firmware_py.inbound import ReplayGuard
@@ -198,22 +199,10 @@ def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_ev
         stats.per_message[name].written += 1
         writers[name].write(t, codec.decode_signals(can_id, data).values())
 
-    n = 0
+    log = LogFrames.of(frames, progress, progress_every)
     try:
-        for f in frames:
-            n += 1
-            if progress is not None and n % progress_every == 0:
-                progress(n)
+        for f in log:
             t = f.t_us
-            if stats.first_t_us is None:
-                stats.first_t_us = t
-            stats.last_t_us = t
-            if f.error:
-                stats.error_frames += 1
-                continue
-            if f.remote:
-                stats.remote_frames += 1
-                continue
             name = names.get(f.can_id) if not f.extended else None
             if name is None:
                 stats.unknown_ids[f.can_id] = stats.unknown_ids.get(f.can_id, 0) + 1
@@ -232,16 +221,12 @@ def _decode_log(frames: Iterable, out: Path, codec: Codec, progress, progress_ev
         for w in writers.values():
             w.close()
         rej_fh.close()
-        stats.lines = n
+        stats.lines, stats.error_frames, stats.remote_frames = log.frames, log.error_frames, log.remote_frames
+        stats.first_t_us, stats.last_t_us = log.first_us, log.last_us
     for name, c in stats.per_message.items():
         c.lost = codec.stats.lost_frames.get(name, 0) - lost_before.get(name, 0)
     outs.path(out / SUMMARY_FILE).write_text(stats.table() + "\n", encoding="ascii")
     return stats
-
-
-def count_lines(path: str | Path) -> int:
-    with open(path, "rb") as fh:
-        return sum(1 for _ in fh)
 
 
 def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
@@ -255,7 +240,8 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
     args = ap.parse_args(argv)
     stdout = stdout or sys.stdout
 
-    from drivers.candump import CandumpFormatError, log_reader_for, read_log
+    from drivers.candump import CandumpFormatError
+    from drivers.logframes import count_lines
     from drivers.outfiles import OutputError
     from tools.replay import Progress
 
@@ -269,9 +255,8 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         return 2
     bar = Progress(count_lines(args.log), "decode", args.progress)
     try:
-        skipped = log_reader_for(args.strict)
-        stats = decode_log(read_log(args.log, skipped), args.output, codec, progress=bar, inputs=[args.log, args.dbc],
-                           require_frames=True)
+        log = LogFrames(args.log, args.strict, progress=bar)
+        stats = decode_log(log, args.output, codec, inputs=[args.log, args.dbc], require_frames=True)
     except CandumpFormatError as exc:
         print(f"shipatt decode: {args.log}: {exc}", file=sys.stderr)
         return 2
@@ -279,13 +264,13 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     except EmptyLogError as exc:
-        print(f"shipatt decode: {args.log}: {exc}{skipped.why_empty() if skipped else ''}", file=sys.stderr)
+        print(f"shipatt decode: {args.log}: {exc}{log.skipped.why_empty() if log.skipped else ''}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"shipatt decode: {exc}", file=sys.stderr)
         return 2
     bar.done(stats.lines)
-    warn_skipped("shipatt decode", skipped, args.log)
+    warn_skipped("shipatt decode", log.skipped, args.log)
     print(stats.table(), file=stdout)
     print(f"CSV files in {args.output}", file=stdout)
     return 0

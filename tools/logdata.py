@@ -173,6 +173,7 @@ def scan_log(frames: Iterable, codec: Codec, progress: Callable[[int], None] | N
     """Decode every frame (``LogFrame`` iterable) with the codec's receive checks and collect what
     the report needs. TOVs are unwrapped by the codec from the first one on (not from the log
     clock, which may be a host clock unrelated to ship time)."""
+    from drivers.logframes import LogFrames
     scan = LogScan(path)
     scan.sets = {s: SetTrace(s) for s in SETS}
     scan.incomplete = {s: 0 for s in SETS}
@@ -180,20 +181,9 @@ def scan_log(frames: Iterable, codec: Codec, progress: Callable[[int], None] | N
     names = {i: n for n, i in codec.ids.items()}
     lost0 = dict(codec.stats.lost_frames)
     per_id = scan.per_id_log_us
-    n = 0
-    for f in frames:
-        n += 1
-        if progress is not None and n % progress_every == 0:
-            progress(n)
+    log = LogFrames.of(frames, progress, progress_every)
+    for f in log:
         t = f.t_us
-        if scan.first_us is None:
-            scan.first_us = t
-        scan.last_us = t
-        if f.error:
-            scan.error_frames += 1
-            continue
-        if f.remote:
-            continue
         ts = per_id.get(f.can_id)
         if ts is None:
             ts = per_id[f.can_id] = array("q")
@@ -236,24 +226,25 @@ def scan_log(frames: Iterable, codec: Codec, progress: Callable[[int], None] | N
             scan.diagnostics.append(t, r)
         elif isinstance(r, MasterPosition):
             scan.sets["MASTER_POS"].log_us.append(t)
-    scan.frames = n
+    scan.frames, scan.first_us, scan.last_us, scan.error_frames = (log.frames, log.first_us, log.last_us,
+                                                                   log.error_frames)
     scan.lost = {m: codec.stats.lost_frames.get(m, 0) - lost0.get(m, 0) for m in codec.ids}
     return scan
 
 
 def read_scan(path: str, progress: bool | None = None, dbc: str | None = None, strict: bool = True) -> LogScan:
     """Scan a log; with ``strict`` false, bad lines are skipped (a warning on stderr names them)."""
-    from drivers.candump import CandumpFormatError, log_reader_for, read_log
-    from tools.decode import count_lines
+    from drivers.candump import CandumpFormatError
+    from drivers.logframes import LogFrames, count_lines
     from tools.replay import Progress
     bar = Progress(count_lines(path), f"read {Path(path).name}", progress)
-    skipped = log_reader_for(strict)
+    log = LogFrames(path, strict, progress=bar)
     try:
-        scan = scan_log(read_log(path, skipped), Codec.from_file(dbc), progress=bar, path=str(path))
+        scan = scan_log(log, Codec.from_file(dbc), path=str(path))
     except CandumpFormatError as exc:
         raise ValueError(f"{path}: {exc}") from None
     bar.done(scan.frames)
-    warn_skipped("shipatt report", skipped, path)
+    warn_skipped("shipatt report", log.skipped, path)
     return scan
 
 
