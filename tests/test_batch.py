@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import socket
 from pathlib import Path
 
 import pytest
@@ -81,6 +82,21 @@ def test_runner_fallback_without_dask_keeps_job_order(monkeypatch):
     assert jobs.run_jobs(math.factorial, range(40, 0, -3), workers=1) == want      # serial
     with pytest.raises(jobs.JobsError, match=r"shipatt\[cluster\]"):
         jobs.run_jobs(math.factorial, [3], scheduler="tcp://127.0.0.1:8786")
+
+
+def test_local_cluster_is_quiet_when_the_default_dashboard_port_is_taken(capfd, recwarn):
+    """Another cluster (or any program) on port 8787 must not make a batch run print a warning."""
+    pytest.importorskip("distributed")
+    with socket.socket() as holder:
+        try:
+            holder.bind(("127.0.0.1", 8787))
+            holder.listen()
+        except OSError:
+            pass   # taken already: the condition under test holds anyway
+        assert jobs.run_jobs(math.factorial, [5, 6, 7], workers=2) == [120, 720, 5040]
+    assert not [w for w in recwarn if "already in use" in str(w.message)]
+    err = capfd.readouterr().err
+    assert "already in use" not in err and "Hosting the HTTP server" not in err, err
 
 
 def test_cli_bad_inputs_are_one_line_each_and_inputs_are_never_outputs(logs, tmp_path, capsys):

@@ -30,6 +30,7 @@ Progress = Callable[[int, int], None]
 
 #: where a LocalCluster listens: never on the ship's network unless asked for a real cluster
 LOCAL_HOST = "127.0.0.1"
+LOCAL_DASHBOARD = f"{LOCAL_HOST}:0"   # the LocalCluster scheduler's HTTP server: any free loopback port
 INSTALL_HINT = "pip install 'shipatt[cluster]'"
 
 
@@ -104,8 +105,13 @@ def _on_dask(fn, jobs, progress, *, address: str | None = None, local_workers: i
     cluster = None
     try:
         if address is None:
+            # The scheduler always runs an HTTP server (health and metrics routes), by default
+            # on port 8787 with a "Port 8787 is already in use" warning when another cluster has
+            # it, even with dashboard_address=None (distributed 2026.11): an ephemeral loopback
+            # port, and no dashboard on it, keeps batch runs quiet and off the ship's network.
             cluster = LocalCluster(n_workers=local_workers, threads_per_worker=1, processes=True,
-                                   host=LOCAL_HOST, dashboard_address=None, silence_logs=logging.ERROR)
+                                   host=LOCAL_HOST, dashboard_address=LOCAL_DASHBOARD,
+                                   scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR)
             client = Client(cluster, set_as_default=False)
         else:
             client = Client(address, timeout="10s", set_as_default=False)
