@@ -66,10 +66,11 @@ class UdpWriter:
 
 
 class FileWriter:
-    def __init__(self, target: Target):
+    def __init__(self, target: Target, path=None):
+        """``path``: where to write instead of ``target.path`` (a temporary name, renamed later)."""
         self.target = target
         self.dropped = 0
-        self._fh = open(target.path, "w", encoding="ascii", newline="")   # keep CR LF as sent
+        self._fh = open(path or target.path, "w", encoding="ascii", newline="")   # keep CR LF as sent
 
     def write(self, tov_us: int, text: str) -> None:
         self._fh.write(nmea0183.tag_block(tov_us) + text)
@@ -81,7 +82,10 @@ class FileWriter:
 WRITERS = {"serial": SerialWriter, "udp": UdpWriter, "file": FileWriter}
 
 
-def open_writer(target: Target) -> Writer:
+def open_writer(target: Target, file_path=str) -> Writer:
+    """``file_path(final)``: the path a ``file:`` target is written to (default: its own)."""
+    if target.kind == "file":
+        return FileWriter(target, file_path(target.path))
     return WRITERS[target.kind](target)
 
 

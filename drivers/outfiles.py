@@ -38,13 +38,15 @@ def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
         return False
 
 
-def refuse_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike | None]) -> None:
-    """Raise :class:`OutputError` if any output is one of the inputs."""
+def refuse_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike | None],
+                  option: str = "-o") -> None:
+    """Raise :class:`OutputError` if any output is one of the inputs (``option``: the one that
+    named the output, for the hint)."""
     ins = [i for i in inputs if i is not None]
     for out in outputs:
         for i in ins:
             if same_file(out, i):
-                raise OutputError(f"{out}: is the input {i}; refusing to overwrite it (choose another -o)")
+                raise OutputError(f"{out}: is the input {i}; refusing to overwrite it (choose another {option})")
 
 
 class OutputFiles:
@@ -59,11 +61,12 @@ class OutputFiles:
         self._files: dict[Path, Path] = {}        # final -> temporary
         self._made: list[Path] = []                # directories this created (removed again on abort if empty)
 
-    def path(self, final: str | os.PathLike) -> Path:
+    def path(self, final: str | os.PathLike, option: str = "-o") -> Path:
         """The temporary path to write instead of ``final`` (same directory, same suffix, so
-        e.g. numpy's savez does not append another ``.npz``)."""
+        e.g. numpy's savez does not append another ``.npz``). ``option``: the command-line option
+        that named ``final``, for the hint when it is an input."""
         final_p = Path(final)
-        refuse_inputs([final_p], self.inputs)
+        refuse_inputs([final_p], self.inputs, option)
         if final_p.is_dir():
             raise OutputError(f"{final_p}: is a directory, not a file")
         try:

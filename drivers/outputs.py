@@ -9,7 +9,7 @@ STERN_ATTITUDE says for the same instant.
 from __future__ import annotations
 
 import logging
-from typing import Iterable, Protocol
+from typing import Callable, Iterable, Protocol
 
 from firmware_py.solution import OutputTap, Solution
 
@@ -64,13 +64,16 @@ class Outputs:
 
 
 def build(cfg, codec_factory, nmea_targets: list[str] = (), n2k_log: str | None = None,
-          n2k_port=None) -> Outputs:
+          n2k_port=None, file_path: Callable[[str], object] | None = None) -> Outputs:
     """Sinks from the configuration plus command-line targets.
 
     ``codec_factory()`` returns a fresh Codec like the firmware's (the tap must not share its
     receive state). ``n2k_log``: a replay's candump -L path for the node; ``n2k_port``: an open
-    ``CanPort`` on the live N2K bus. Raises ValueError (bad target, budget) or OSError (cannot open).
+    ``CanPort`` on the live N2K bus. ``file_path(final)``: the path to write instead of a file
+    output's final one (a replay's ``drivers.outfiles.OutputFiles.path``: temporary, renamed at
+    the end). Raises ValueError (bad target, budget) or OSError (cannot open).
     """
+    file_path = file_path or str
     from firmware_py import nmea0183
 
     sinks: list[SolutionSink] = []
@@ -86,7 +89,7 @@ def build(cfg, codec_factory, nmea_targets: list[str] = (), n2k_log: str | None 
         writers = []
         try:
             for t in targets:
-                writers.append(open_writer(t))
+                writers.append(open_writer(t, file_path))
         except BaseException:
             for w in writers:
                 w.close()
@@ -102,7 +105,8 @@ def build(cfg, codec_factory, nmea_targets: list[str] = (), n2k_log: str | None 
             stored, warning = load_address(n2.address_file)
             if warning:
                 log.warning(warning)
-        transport = LogTransport(n2k_log, n2.channel) if n2k_log is not None else PortTransport(n2k_port)
+        transport = (LogTransport(str(file_path(n2k_log)), n2.channel) if n2k_log is not None
+                     else PortTransport(n2k_port))
         node = N2kNode(NodeConfig.from_section(n2), stored)
         sinks.append(N2kOutput(node, transport, n2.address_file, saved=stored))
     return Outputs(OutputTap(codec_factory()), sinks)

@@ -89,13 +89,51 @@ class LogCheck:
         self.frames = n
 
 
+def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str | None = None) -> list[tuple[str, str]]:
+    """(option, path) of every file a replay writes: the output log, ``file:`` NMEA 0183 targets
+    (the configuration's and the command line's), the NMEA 2000 log. A bad target raises
+    ValueError (``firmware_py.nmea0183.parse_target``)."""
+    from firmware_py.nmea0183 import parse_target
+    texts = ([("[nmea0183] target", cfg.nmea0183.target)] if cfg.nmea0183.target else []) + \
+        [("--nmea0183", t) for t in nmea_targets]
+    targets = [(opt, parse_target(t)) for opt, t in texts]
+    files = [("-o", out_path)] + [(opt, t.path) for opt, t in targets if t.kind == "file"]
+    if n2k_log:
+        files.append(("--n2k-log", n2k_log))
+    return files
+
+
+def _refuse_shared(files: list[tuple[str, str]]) -> None:
+    """Two outputs on one file would interleave: refused (OutputError), naming both options."""
+    from drivers.outfiles import OutputError, same_file
+    for k, (opt, p) in enumerate(files):
+        for other_opt, other in files[:k]:
+            if same_file(p, other):
+                raise OutputError(f"{opt} {p}: same file as {other_opt} {other}")
+
+
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
-                nmea_targets: list[str] = (), n2k_log: str | None = None, strict: bool = True) -> dict:
+                nmea_targets: list[str] = (), n2k_log: str | None = None, strict: bool = True,
+                inputs: list[str | None] = ()) -> dict:
+    """Replay ``in_path`` into ``out_path`` (and the NMEA outputs). Every file goes through one
+    ``drivers.outfiles.OutputFiles``: refused if it is an input (``in_path`` or ``inputs``: the
+    configuration), written under a temporary name and renamed at the end, kept as ``.partial``
+    on Ctrl-C."""
+    from drivers.outfiles import OutputFiles
+
+    files = file_outputs(out_path, cfg, nmea_targets, n2k_log)
+    _refuse_shared(files)
+    with OutputFiles(inputs=[in_path, *inputs]) as outs:
+        temp = {p: outs.path(p, opt) for opt, p in files}      # every refusal before anything is read
+        return _replay(in_path, temp, out_path, cfg, progress, nmea_targets, n2k_log, strict)
+
+
+def _replay(in_path: str, temp: dict, out_path: str, cfg, progress, nmea_targets, n2k_log, strict: bool) -> dict:
+    """replay_file's work; ``temp``: final path -> the temporary path to write."""
     from drivers import codec_cache
     from drivers.candump import LogWriter, log_reader_for
     from drivers.candump_fast import iter_columns
     from drivers.firmware_host import replay_columns
-    from drivers.outfiles import OutputFiles
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
 
@@ -107,7 +145,8 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
     summary = codec_cache.summary_for(None)      # no cantools import when cached
     fw = Firmware(cfg, Codec(summary, cfg.ids or None))
     from drivers import outputs as outputs_mod
-    outputs = outputs_mod.build(cfg, lambda: Codec(summary, cfg.ids or None), nmea_targets, n2k_log=n2k_log)
+    outputs = outputs_mod.build(cfg, lambda: Codec(summary, cfg.ids or None), nmea_targets, n2k_log=n2k_log,
+                                file_path=temp.__getitem__)
     bar = Progress(total, "replay", show)
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     t0 = time.perf_counter()
@@ -116,9 +155,8 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
     skipped = log_reader_for(strict)
     check = LogCheck()
     chunks = check.counted_columns(iter_columns(in_path, skipped))
-    try:
-        with OutputFiles(inputs=[in_path]) as outs, \
-                LogWriter(outs.path(out_path), channel=channel, flush_every=0) as out:  # buffered: offline
+    try:   # the sinks are closed (flushed) before replay_file renames their files
+        with LogWriter(temp[out_path], channel=channel, flush_every=0) as out:  # buffered: offline
             n = replay_columns(fw, chunks, period_us, out.write, progress=bar if show else None,
                                outputs=outputs or None)
             if check.frames == 0:
@@ -159,17 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
-    from drivers.outfiles import OutputError, refuse_inputs
+    from drivers.outfiles import OutputError
     if not Path(args.input).is_file():
         print(f"shipatt replay: {args.input}: no such file", file=sys.stderr)
         return 2
-    clash = _output_clash(args)
-    if clash:
-        print(f"shipatt replay: {clash}", file=sys.stderr)
-        return 2
     try:
-        refuse_inputs([args.output], [args.input, args.config])
-        r = replay_file(args.input, args.output, cfg, args.progress, args.nmea0183, args.n2k_log, strict=args.strict)
+        r = replay_file(args.input, args.output, cfg, args.progress, args.nmea0183, args.n2k_log, strict=args.strict,
+                        inputs=[args.config])
     except (OutputError, ReplayInputError) as exc:
         print(f"shipatt replay: {exc}", file=sys.stderr)
         return 2
@@ -195,17 +229,3 @@ def main(argv: list[str] | None = None) -> int:
     for t_us, text in fw.drain_events()[:50]:
         print(f"  event t={t_us / 1e6:.3f} s  {text}")
     return 0
-
-
-def _output_clash(args) -> str | None:
-    """Two outputs on one path, or an output on the input: refused (the input is never overwritten)."""
-    paths = [("-o", args.output)] + [("--nmea0183", t[5:]) for t in args.nmea0183 if t.startswith("file:")]
-    if args.n2k_log:
-        paths.append(("--n2k-log", args.n2k_log))
-    seen = {Path(args.input).resolve(): "the input"}
-    for opt, p in paths:
-        key = Path(p).resolve()
-        if key in seen:
-            return f"{opt} {p}: same file as {seen[key]}"
-        seen[key] = f"{opt} {p}"
-    return None
