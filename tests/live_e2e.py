@@ -3,8 +3,11 @@ processes on one bus (udp_multicast in a private netns, or SocketCAN vcan0), the
 log is checked against the emulator's truth."""
 import json
 import math
+import os
 import re
+import shutil
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +15,7 @@ import pytest
 
 from drivers.candump import read_log
 from firmware_py.codec import Codec
-from firmware_py.frames import SternOutput
+from firmware_py.frames import Reject, SternOutput
 from tools.evaluate import attitude_errors
 from tools.listen import Receiver
 
@@ -49,8 +52,9 @@ sys.exit(em.returncode or fw.returncode)
 """
 
 
-def evaluate_live(workdir: Path, converge_s: float):
-    """(times s, errors deg (N,3), receiver, firmware stderr) of the valid outputs."""
+def _valid_output_errors(workdir: Path):
+    """(times s from the emulator's epoch, errors deg (N,3), modes, receiver, truth end s) of
+    every valid output the listener logged."""
     meta = json.loads((workdir / "emulate.json").read_text())
     truth = np.load(workdir / "truth.npz")
     rx = Receiver(Codec.from_file())
@@ -64,42 +68,143 @@ def evaluate_live(workdir: Path, converge_s: float):
           np.interp(t_rel, tt, np.unwrap(att[:, 2])) % (2 * math.pi)]
     err = np.degrees(attitude_errors([o.roll for o in outs], [o.pitch for o in outs],
                                      [o.heading for o in outs], *tr))
-    sel = (t_rel > converge_s) & (t_rel < tt[-1])
-    return t_rel[sel], err[sel], rx, (workdir / "run.err").read_text()
+    return t_rel, err, np.array([int(o.mode) for o in outs]), rx, tt[-1]
+
+
+#: Seconds the unit is given to converge, from its first valid output (alignment start). Counted
+#: from the unit, not from the emulator's epoch: on a slow host the first master set may be
+#: processed seconds late, and a window fixed to the epoch would score the alignment transient.
+#: (13 s from the first output at ~2 s is the 15 s from the epoch of a run that keeps real time.)
+CONVERGE_S = 13.0
+MIN_JUDGED_S = 10.0     # a run must leave at least this much converged time to judge
+
+
+def evaluate_live(workdir: Path, converge_s: float = CONVERGE_S):
+    """(times s, errors deg (N,3), receiver, firmware stderr, judged from s) of the valid outputs
+    from ``converge_s`` after the first one to the end of the truth."""
+    t_rel, err, _, rx, t_end = _valid_output_errors(workdir)
+    start = (t_rel[0] if len(t_rel) else 0.0) + converge_s
+    sel = (t_rel > start) & (t_rel < t_end)
+    return t_rel[sel], err[sel], rx, (workdir / "run.err").read_text(), start
 
 
 STARVED_OVERRUN_FRACTION = 0.05   # more missed loop deadlines than this: the host did not give real time
 
 
-def starved(run_log: str) -> str | None:
-    """Why the host starved the firmware's loop (from its final ``stopped`` line), or None.
+def starved(run_log: str, emulate_log: str = "") -> str | None:
+    """Why the host did not give the run real time, or None: the firmware's loop missed more than
+    STARVED_OVERRUN_FRACTION of its deadlines (its final ``stopped`` line), or the emulated
+    devices sent frames later than the unit accepts master data (``max_master_age_s``: it then
+    rejects them as STALE and coasts, which the accuracy bound is not about).
 
     In the user-mode-Linux VM the emulators, the firmware and the listener share one slow virtual
-    CPU; when it cannot keep the 200 Hz loop the master data go stale and accuracy says nothing
-    about the firmware."""
+    CPU: the emulator falls seconds behind its schedule and the 200 Hz loop misses deadlines."""
+    from firmware_py.config import default_config
+    why = []
     m = re.search(r"stopped ticks=(\d+) .*?overruns=(\d+)", run_log)
-    if not m:
-        return None
-    ticks, overruns = int(m.group(1)), int(m.group(2))
-    if ticks and overruns > STARVED_OVERRUN_FRACTION * ticks:
-        return f"host starved the loop: {overruns} overruns in {ticks} ticks"
-    return None
+    if m:
+        ticks, overruns = int(m.group(1)), int(m.group(2))
+        if ticks and overruns > STARVED_OVERRUN_FRACTION * ticks:
+            why.append(f"host starved the loop: {overruns} overruns in {ticks} ticks")
+    m = re.search(r"frames left more than .*\(up to ([\d.]+) s\)", emulate_log)
+    max_age_s = default_config().thresholds.max_master_age_s
+    if m and float(m.group(1)) > max_age_s:
+        why.append(f"the emulated devices sent up to {float(m.group(1)):.2f} s late (master data older than "
+                   f"{max_age_s} s is stale to the unit)")
+    return "; ".join(why) or None
 
 
-def check_live(res, workdir: Path, duration: float, converge_s: float = 15.0,
+#: Where a live run's logs are kept (pytest's own tmp directories are rotated away after three
+#: sessions, and every session on the machine shares them): this variable, else build/live-e2e/.
+KEEP_ENV = "SHIPATT_LIVE_LOGS"
+
+
+def keep_root() -> Path:
+    return Path(os.environ.get(KEEP_ENV) or REPO / "build" / "live-e2e")
+
+
+def run_figures(workdir: Path, converge_s: float) -> dict:
+    """The numbers a failed or skipped run is judged by: the loop's deadline figures, when the
+    modes changed, the loop load and stale master frames per second (DIAG, as the unit sent them),
+    and the attitude error from ``converge_s`` after the first valid output (max, its time, RMS,
+    per axis; every valid output's error and mode in errors.csv)."""
+    log = (workdir / "run.err").read_text() if (workdir / "run.err").exists() else ""
+    fig: dict = {"converge_s": converge_s}
+    m = re.search(r"stopped ticks=(\d+) .*?outputs=(\d+) overruns=(\d+) late_ticks=(\d+)", log)
+    if m:
+        fig.update(ticks=int(m.group(1)), outputs=int(m.group(2)), overruns=int(m.group(3)),
+                   late_ticks=int(m.group(4)))
+    m = re.search(r"frame_errors=\[([^]]*)\]", log)
+    if m:
+        fig["frame_errors"] = m.group(1)
+    if (workdir / "emulate.err").exists():
+        fig["emulator"] = (workdir / "emulate.err").read_text().splitlines()
+    meta = workdir / "emulate.json"
+    epoch_us = json.loads(meta.read_text())["epoch_us"] if meta.exists() else 0
+    fig["modes"] = [f"{a}->{b} at {float(t) - epoch_us / 1e6:.2f} s"
+                    for a, b, t in re.findall(r"mode from=(\w+) to=(\w+) t=([\d.]+)", log)]
+    try:
+        t, err, mode, rx, t_end = _valid_output_errors(workdir)
+    except Exception as exc:   # no emulator output or no listener log: say so, keep the rest
+        fig["evaluation"] = f"not possible: {exc}"
+        return fig
+    np.savetxt(workdir / "errors.csv", np.column_stack([t, err, mode]), fmt="%.4f", delimiter=",",
+               header="t_s,roll_err_deg,pitch_err_deg,heading_err_deg,mode", comments="")
+    fig["diag_per_s"] = [f"{(lt - epoch_us) / 1e6:.0f} s: load {d.loop_load:.2f} max_tick "
+                         f"{d.max_tick_time * 1e3:.0f} ms overruns {d.overruns} STALE "
+                         f"{d.frame_errors.get(Reject.STALE, 0)}" for lt, d in rx.diagnostics]
+    fig.update(valid_outputs=int(len(t)), first_valid_s=float(t[0]) if len(t) else None,
+               rejected=rx.rejected)
+    start = (t[0] if len(t) else 0.0) + converge_s
+    fig["judged_from_s"] = round(float(start), 2)
+    sel = (t > start) & (t < t_end)
+    if sel.any():
+        e = np.abs(err[sel])
+        k = np.argmax(e, axis=0)
+        fig.update(max_err_deg=np.round(e.max(axis=0), 4).tolist(),
+                   max_err_at_s=np.round(t[sel][k], 2).tolist(),
+                   rms_err_deg=np.round(np.sqrt(np.mean(err[sel] ** 2, axis=0)), 4).tolist())
+    return fig
+
+
+def keep_logs(workdir: Path, converge_s: float) -> Path:
+    """Copy the run's logs (firmware run.err, listener rx.log, emulator truth) to keep_root() with
+    figures.json and errors.csv beside them; returns the directory (named in failure messages)."""
+    dest = keep_root() / f"{workdir.name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    shutil.copytree(workdir, dest)
+    (dest / "figures.json").write_text(json.dumps(run_figures(dest, converge_s), indent=1) + "\n")
+    return dest
+
+
+def check_live(res, workdir: Path, duration: float, converge_s: float = CONVERGE_S,
                skip_if_starved: bool = False) -> None:
     """The assertions both live tests make: the processes ran, the outputs arrived at ~100 Hz,
     none was rejected, and the attitude met the paper's 0.5 deg bound after convergence.
-    ``skip_if_starved``: a run whose host could not keep the loop's deadlines is skipped with
-    the figures (the VM tier), not judged on accuracy."""
-    assert res.returncode == 0, (res.stdout, res.stderr, (workdir / "run.err").read_text(),
-                                 (workdir / "emulate.err").read_text())
+    ``skip_if_starved``: a run whose host did not give it real time (:func:`starved`) is skipped
+    with the figures (the VM tier), not judged on accuracy. A failed or skipped run keeps its logs
+    (keep_logs) and names the directory; with $SHIPATT_LIVE_LOGS set every run does."""
+    try:
+        _check_live(res, workdir, duration, converge_s, skip_if_starved)
+    except pytest.skip.Exception as exc:
+        pytest.skip(f"{exc.msg} [logs and figures kept in {keep_logs(workdir, converge_s)}]")
+    except Exception as exc:
+        raise AssertionError(f"{type(exc).__name__}: {exc} [logs and figures kept in "
+                             f"{keep_logs(workdir, converge_s)}]") from exc
+    if os.environ.get(KEEP_ENV):
+        keep_logs(workdir, converge_s)
+
+
+def _check_live(res, workdir: Path, duration: float, converge_s: float, skip_if_starved: bool) -> None:
+    run_log = (workdir / "run.err").read_text()
+    emulate_log = (workdir / "emulate.err").read_text()
+    assert res.returncode == 0, (res.stdout, res.stderr, run_log, emulate_log)
     if skip_if_starved:
-        why = starved((workdir / "run.err").read_text())
+        why = starved(run_log, emulate_log)
         if why:
             pytest.skip(why)
-    t, err, rx, run_log = evaluate_live(workdir, converge_s=converge_s)
-    assert len(t) > 0.8 * 100 * (duration - converge_s), (len(t), run_log)
+    t, err, rx, run_log, start = evaluate_live(workdir, converge_s=converge_s)
+    assert start < duration - MIN_JUDGED_S, f"the first valid output came {start - converge_s:.1f} s after the start"
+    assert len(t) > 0.8 * 100 * (duration - start), (len(t), run_log)
     assert rx.rejected == 0
     assert np.max(np.abs(err)) < 0.5, np.max(np.abs(err), axis=0)
     assert "to=FINE" in run_log

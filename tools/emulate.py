@@ -11,16 +11,31 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from tools.args import Parser, bus_options, warn_if_alone_on_virtual
 
 
-def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> tuple[int, int]:
+@dataclass
+class SendStats:
+    sent: int = 0
+    not_sent: int = 0           # transmit queue full or bus error
+    max_late_us: int = 0        # the latest frame: how long after its due time it left
+    late_frames: int = 0        # frames that left more than LATE_US after their due time
+
+
+#: A frame leaving later than this after its due time is counted late: the host did not give the
+#: devices real time (a receiver sees their data older than the devices would send it).
+LATE_US = 100_000
+
+
+def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> SendStats:
     """Send ``(t_us, can_id, data)`` frames (ship-time arrival times, already shifted by
     ``epoch_us``) when ``clock`` reaches ``epoch_us + (t_us - epoch_us) / speed``: at speed 1 every
     frame leaves at its time of validity plus the device's configured latency, on the same clock
-    the times of validity were stamped with. Returns (sent, not sent)."""
-    sent = full = 0
+    the times of validity were stamped with. A host too slow for the schedule sends late (counted),
+    never skips."""
+    st = SendStats()
     for t_us, can_id, data in frames:
         if stop.stop:
             break
@@ -28,11 +43,15 @@ def send_schedule(frames, port, clock, epoch_us: int, speed: float, stop) -> tup
         delay = (due_us - clock.now_us()) / 1e6
         if delay > 0:
             time.sleep(delay)
-        if port.send(can_id, data, timeout=0.005):
-            sent += 1
         else:
-            full += 1
-    return sent, full
+            late = int(-delay * 1e6)
+            st.max_late_us = max(st.max_late_us, late)
+            st.late_frames += late > LATE_US
+        if port.send(can_id, data, timeout=0.005):
+            st.sent += 1
+        else:
+            st.not_sent += 1
+    return st
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,8 +123,8 @@ def main(argv: list[str] | None = None) -> int:
                 outs.path(Path(args.output) / "emulate.json").write_text(json.dumps(
                     {"epoch_us": epoch_us, "seed": seed, "scenario": scenario.name}, indent=2))
                 outs.commit()   # the truth is complete; a receiver may read it while we send
-            sent, full = send_schedule(inbound_frames(run, codec, seed, epoch_us=epoch_us), port, clock,
-                                       epoch_us, args.speed, stop)
+            st = send_schedule(inbound_frames(run, codec, seed, epoch_us=epoch_us), port, clock,
+                               epoch_us, args.speed, stop)
     except (OutputError, BusOpenError) as exc:
         outs.abort()
         print(f"shipatt emulate: {exc}", file=sys.stderr)
@@ -113,6 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     except BaseException as exc:
         outs.abort(interrupted=isinstance(exc, KeyboardInterrupt))
         raise
-    print(f"shipatt emulate: sent {sent} frames, {full} not sent (transmit queue full or bus error)",
+    print(f"shipatt emulate: sent {st.sent} frames, {st.not_sent} not sent (transmit queue full or bus error)",
           file=sys.stderr)
+    if st.late_frames:
+        print(f"shipatt emulate: warning: {st.late_frames} frames left more than {LATE_US // 1000} ms after "
+              f"their due time (up to {st.max_late_us / 1e6:.3f} s): the host is too slow for real time",
+              file=sys.stderr)
     return 0
