@@ -60,3 +60,31 @@ def test_frames_leave_at_time_of_validity_plus_configured_latency(tmp_path):
     # the median over ~400 IMU and ~100 master sets: robust to a few scheduling hiccups
     assert abs(statistics.median(imu_lag) - imu_expected) < 5000, statistics.median(imu_lag)
     assert abs(statistics.median(master_lag) - master_expected) < 5000, statistics.median(master_lag)
+
+
+def test_a_host_too_slow_for_the_schedule_sends_late_and_says_by_how_much():
+    """Every frame still leaves (none skipped); those later than LATE_US are counted, with the worst."""
+    class Port:
+        def __init__(self):
+            self.sent = []
+
+        def send(self, can_id, data, timeout=None):
+            self.sent.append(can_id)
+            clock.t += 150_000          # each send takes 150 ms: the host cannot keep up
+            return True
+
+    class Clock:
+        t = 1_000_000
+
+        def now_us(self):
+            return self.t
+
+    class Stop:
+        stop = False
+
+    clock, port = Clock(), Port()
+    frames = [(1_000_000 + 10_000 * k, 0x100 + k, b"") for k in range(5)]   # due every 10 ms
+    st = emulate.send_schedule(frames, port, clock, 1_000_000, 1.0, Stop())
+    assert st.sent == 5 and port.sent == [0x100 + k for k in range(5)] and st.not_sent == 0
+    # frame k leaves at 150 ms * k, due at 10 ms * k: 140 ms * k late
+    assert st.late_frames == 4 and st.max_late_us == 4 * 140_000
