@@ -92,26 +92,32 @@ STARVED_OVERRUN_FRACTION = 0.05   # more missed loop deadlines than this: the ho
 
 
 def starved(run_log: str, emulate_log: str = "") -> str | None:
-    """Why the host did not give the run real time, or None: the firmware's loop missed more than
-    STARVED_OVERRUN_FRACTION of its deadlines (its final ``stopped`` line), or the emulated
-    devices sent frames later than the unit accepts master data (``max_master_age_s``: it then
-    rejects them as STALE and coasts, which the accuracy bound is not about).
+    """Why the run cannot be judged on accuracy, or None: the host did not give it real time and
+    that cost the unit its master data.
+
+    The host was too slow when the firmware's loop missed more than STARVED_OVERRUN_FRACTION of
+    its deadlines (its final ``stopped`` line) or the emulated devices sent frames late (their
+    warning). It mattered when the unit then rejected master frames as STALE (older than
+    ``max_master_age_s`` on arrival) and coasted, which the accuracy bound is not about. A slow
+    host without stale master data is judged (the outputs are IMU-driven; missed housekeeping
+    ticks do not move them), and so are stale master data on a host that kept real time.
 
     In the user-mode-Linux VM the emulators, the firmware and the listener share one slow virtual
     CPU: the emulator falls seconds behind its schedule and the 200 Hz loop misses deadlines."""
-    from firmware_py.config import default_config
-    why = []
+    slow = []
     m = re.search(r"stopped ticks=(\d+) .*?overruns=(\d+)", run_log)
     if m:
         ticks, overruns = int(m.group(1)), int(m.group(2))
         if ticks and overruns > STARVED_OVERRUN_FRACTION * ticks:
-            why.append(f"host starved the loop: {overruns} overruns in {ticks} ticks")
+            slow.append(f"host starved the loop: {overruns} overruns in {ticks} ticks")
     m = re.search(r"frames left more than .*\(up to ([\d.]+) s\)", emulate_log)
-    max_age_s = default_config().thresholds.max_master_age_s
-    if m and float(m.group(1)) > max_age_s:
-        why.append(f"the emulated devices sent up to {float(m.group(1)):.2f} s late (master data older than "
-                   f"{max_age_s} s is stale to the unit)")
-    return "; ".join(why) or None
+    if m:
+        slow.append(f"the emulated devices sent up to {float(m.group(1)):.2f} s late")
+    m = re.search(r"frame_errors=\[[^]]*\bSTALE=(\d+)", run_log)
+    stale = int(m.group(1)) if m else 0
+    if not (slow and stale):
+        return None
+    return "; ".join(slow) + f"; the unit rejected {stale} master frames as stale and coasted"
 
 
 #: Where a live run's logs are kept (pytest's own tmp directories are rotated away after three
