@@ -88,12 +88,16 @@ class AttitudeIntegrity:
         self._p0_nabla: tuple | None = None
         self._steps = 0             # filter steps seen: the consider terms change only there
         self._terms = None          # (key, tilt consider var, rotation var, inflation)
+        # (steps, consistent, too large, inconsistent) of the NIS window: assess runs per output,
+        # the window changes only at a filter step (on_update) or a start
+        self._verdicts: tuple | None = None
 
     def start(self, ta) -> None:
         """A new alignment (``ta`` just started): a fresh NIS window, the accelerometer-bias prior
         the consider term measures observability against."""
         self.nis.reset()
         self._terms = None
+        self._verdicts = None
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 2))
 
@@ -120,6 +124,16 @@ class AttitudeIntegrity:
                                   self.nis.inflation())
         return consistency.honest_sigma(sig, terms[3], terms[1], terms[2])
 
+    def _nis_verdicts(self) -> tuple:
+        """(steps, consistent, too large, inconsistent) of the NIS window, derived once per filter
+        step (the same key idea as :meth:`sigma`'s consider terms)."""
+        v = self._verdicts
+        if v is None or v[0] != self._steps:
+            mon = self.nis
+            consistent = mon.consistent()
+            v = self._verdicts = (self._steps, consistent, mon.too_large(), mon.full() and not consistent)
+        return v
+
     def converged(self, ta) -> bool:
         """Are the learned values (biases, mounting, lever arm) worth storing? The filter's *own*
         sigma under the ALIGNED thresholds and the innovations not larger than predicted: the
@@ -127,7 +141,7 @@ class AttitudeIntegrity:
         they do not decide (an ADIS16470 never reaches ALIGNED, yet it learns its calibration)."""
         sr, sp, sh = ta.attitude_sigma()
         return (sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
-                and not (self.enabled and self.nis.too_large()))
+                and not (self.enabled and self._nis_verdicts()[2]))
 
     def assess(self, sigma: tuple | None) -> IntegrityState:
         """Judge one output with the reported ``sigma`` (None: no estimate)."""
@@ -138,11 +152,10 @@ class AttitudeIntegrity:
         tight = sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
         if not self.enabled:        # the v1.0 rules
             return IntegrityState(*NOT_REPORTED, max(sigma) < self._invalid, tight, False)
-        c, mon = self.cfg, self.nis
-        consistent = mon.consistent()
-        over = mon.too_large()
+        c = self.cfg
+        _, consistent, over, inconsistent = self._nis_verdicts()
         rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, over)
         hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, over)
         valid = rp is not Channel.INVALID and hd is not Channel.INVALID
         ok = rp is Channel.GOOD and hd is Channel.GOOD and consistent and tight
-        return IntegrityState(rp, hd, valid, ok, mon.full() and not consistent)
+        return IntegrityState(rp, hd, valid, ok, inconsistent)

@@ -69,3 +69,25 @@ def test_switched_off_applies_the_v1_0_rules():
     assert (st.roll_pitch, st.heading) == (Channel.NOT_REPORTED, Channel.NOT_REPORTED)
     assert st.att_valid and st.aligned_ok and not st.inconsistent
     assert not m.assess((D(2.5), 0.0, 0.0)).att_valid
+
+
+def test_nis_verdicts_follow_every_filter_step_and_a_new_start():
+    # assess derives the window's verdicts once per filter step: they must still change at the
+    # step that changes them, and a new alignment (start) must forget them
+    from firmware_py.alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
+    m = monitor()
+    sig = (D(0.01),) * 3
+    assert m.assess(sig).aligned_ok and m.assess(sig).aligned_ok      # asked twice, one step
+    steps = 0
+    while not m.assess(sig).inconsistent:       # large innovations, one step at a time
+        m.on_update(_Step(12.0))
+        steps += 1
+        assert steps <= m.nis.cfg.window
+    st = m.assess(sig)
+    assert not st.aligned_ok and st.roll_pitch is Channel.DEGRADED
+    ta = TransferAlignment(AlignmentConfig())
+    ta.start(1_000_000, MasterMeasurement(1_000_000, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)),
+             0.7, 0.1, 0.0)
+    m.start(ta)                                 # a fresh window: not full, so neither verdict
+    st = m.assess(sig)
+    assert not st.inconsistent and not st.aligned_ok and st.roll_pitch is Channel.GOOD
