@@ -24,21 +24,18 @@ asks for the learned one (:meth:`Firmware.calibration`): the firmware itself doe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from dataclasses import replace as dc_replace
 
-from . import calibration as calmod
-from .alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
+from .alignment import MasterMeasurement, TransferAlignment
 from .codec import Codec, Rejection
 from .config import FirmwareConfig
 from .inbound import ReplayGuard
 from .frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Mode, Reject, SternAccuracy,
                      SternOutput, SternStatus)
 from .diagnostics import build_diag_sigma, build_diagnostics
-from .grade_id import GradeIdentifier
 from .imu_gate import ImuGate
-from .imu_model import ADAPTIVE_GRADE
-from .integrity import AttitudeIntegrity, IntegrityConfig
+from .judgement import EstimateJudge
+from .learned_calibration import LearnedCalibration
+from .loop_stats import FirmwareStats, LoopHealth
 from .modes import ModeMachine
 from .output_schedule import OutputScheduler
 from .ship_time import ShipTimeBase, TimeVerdict
@@ -48,7 +45,6 @@ US = 1_000_000
 DEG = math.pi / 180.0
 MAX_EVENTS = 1000
 IMU_RESTART_GAP_US = 1_000_000  # an IMU gap this long: the strapdown cannot bridge it, re-align
-WARM_SIGMA_SCALE = 0.3                 # warm start: prior sigmas of stored mounting/lever arm scaled by this
 # a stern attitude this far from master x mounting, for this long, is no longer an error the
 # filter can correct (its gate rejects every attitude update): align again on the master, which
 # is the reference by design. Far beyond any mounting error or the faulty-master steps the gate
@@ -62,49 +58,13 @@ _ALIGNED, _MASTER_OK, _IMU_OK, _COASTING, _FAULT, _TIME_INVALID, _WARM_START, _I
 _SOLUTION_MODES = frozenset((Mode.COARSE, Mode.FINE, Mode.ALIGNED, Mode.COASTING))   # outputs carry the attitude
 
 
-@dataclass
-class LoopHealth:
-    """Figures the host measures and hands in (the firmware has no clock of its own)."""
-    overruns: int = 0
-    late_ticks: int = 0
-    loop_load: float = 0.0          # fraction of one core over the last second
-    max_tick_time: float = 0.0      # s, longest processing burst over the last second
-    # bus health (from the host's CAN port; cumulative)
-    bus_error_frames: int = 0
-    bus_off_events: int = 0
-    bus_recoveries: int = 0
-    tx_full: int = 0
-    tx_errors: int = 0
-    bus_state: str = "active"
-
-
-@dataclass
-class FirmwareStats:
-    frames: int = 0
-    imu_samples: int = 0
-    master_sets: int = 0
-    outputs: int = 0
-    late_outputs: int = 0       # outputs whose time of validity was held back (processing lag)
-    updates: int = 0
-    rejected_updates: int = 0
-    imu_gaps: int = 0
-    imu_saturated: int = 0
-    master_invalid: int = 0
-    coasting_entries: int = 0
-    resets: int = 0
-    realignments: int = 0       # alignment restarted from the master (long IMU gap, time base jump)
-    internal_errors: int = 0    # exceptions caught inside the loop (must stay 0; never raised)
-    bus_events: int = 0         # bus faults reported by the host (error frames, bus-off, tx full)
-    frame_errors: dict[Reject, int] = field(default_factory=lambda: {r: 0 for r in Reject})
-
-
 class Firmware:
-    """Wiring of the parts around :class:`TransferAlignment`: the inbound replay guard (below),
-    the ship-time base (:class:`ShipTimeBase`, sole owner of the time reference), IMU and master
-    gating, the IMU grade identification (:class:`GradeIdentifier`, ``imu_grade = "adaptive"``),
-    the reported sigma and integrity (:class:`AttitudeIntegrity`), the mode machine
+    """Wiring of the parts around :class:`TransferAlignment`: the inbound replay guard
+    (:class:`ReplayGuard`), the ship-time base (:class:`ShipTimeBase`, sole owner of the time
+    reference), IMU and master gating, the IMU model and what is said about the estimate
+    (:class:`EstimateJudge`: grade identification, reported sigma and integrity), the mode machine
     (:class:`ModeMachine`), the status flags (:class:`StatusFlags`), the output scheduler
-    (:class:`OutputScheduler`) and the calibration lifecycle."""
+    (:class:`OutputScheduler`) and the calibration lifecycle (:class:`LearnedCalibration`)."""
 
     def __init__(self, cfg: FirmwareConfig, codec: Codec, calibration: dict | None = None):
         """``calibration``: a stored :meth:`calibration` dict for a warm start (the host loads it;
@@ -127,8 +87,9 @@ class Firmware:
         self._max_master_age_us = int(th.max_master_age_s * US)
         self._max_future_us = int(th.max_future_s * US)
         self.modes = ModeMachine(self._event, int(th.aligned_hold_s * US))
-        self.integrity = AttitudeIntegrity(IntegrityConfig.from_thresholds(th), cfg.alignment.integrity_monitor)
-        self.grade_id = GradeIdentifier() if cfg.alignment.imu_grade == ADAPTIVE_GRADE else None
+        self.judge = EstimateJudge(cfg)
+        self.integrity = self.judge.integrity       # the parts, for the host and tests to look at
+        self.grade_id = self.judge.grade_id
         self._max_sigma = th.max_attitude_sigma_deg * DEG
         self._coast_max_us = int(th.coast_max_s * US)
         self._max_extrapolation_us = int(th.max_extrapolation_s * US)
@@ -139,9 +100,6 @@ class Firmware:
         self.time = ShipTimeBase(self._max_future_us, self._imu_relearn)
         self._clock_us = 0
         self._overruns_seen = 0
-        self.warm_start = False                     # set when started from stored calibration
-        self._calibration: dict | None = None       # values the next alignment starts from
-        self._good_cal: dict | None = None          # newest calibration learned in ALIGNED
         self._last_fault_count = 0
         self.imu_gate = ImuGate()
         self._imu_back_rejects = 0
@@ -152,25 +110,19 @@ class Firmware:
         self._last_master: MasterNav | None = None
         self._last_master_rx_us: int | None = None
         self._position: MasterPosition | None = None
-        # (engine, reported sigma, integrity verdict) of the current estimate: asked per tick (the
-        # ALIGNED rule) and per output, it changes only when the engine or the integrity monitor
-        # is fed (every such call below drops it): computed once per IMU sample, not 2-3 times
-        self._judged: tuple | None = None
         # send time of the first IMU-driven output (where a live latency measurement starts);
         # the host measures the latencies themselves (LiveStats.latencies_us)
         self.first_output_us: int | None = None
-        if calibration is not None:
-            try:
-                self._calibration = calmod.validate(calibration)
-                self._good_cal = self._calibration
-                self.warm_start = True
-                self._event(0, "warm start from stored calibration")
-            except calmod.CalibrationError as exc:
-                self._event(0, f"stored calibration ignored ({exc}): cold start")
+        self.cal = LearnedCalibration(calibration, self._event)
 
     @property
     def mode(self) -> Mode:
         return self.modes.mode
+
+    @property
+    def warm_start(self) -> bool:
+        """Started from a stored calibration."""
+        return self.cal.warm_start
 
     # ------------------------------------------------------------------ host interface
 
@@ -202,7 +154,7 @@ class Firmware:
         to store: the newest values from a converged filter (:meth:`AttitudeIntegrity.converged`),
         else the values it started from; None when it has learned nothing yet (never a
         half-converged estimate)."""
-        return self._good_cal
+        return self.cal.learned
 
     def report_host_event(self, t_us: int, text: str) -> None:
         """The host reports something the firmware cannot see (bus faults): logged as an event."""
@@ -251,7 +203,7 @@ class Firmware:
         if kind is MasterPosition:
             self._position = result
             if self.ta is not None:
-                self._judged = None
+                self.judge.changed()
                 self.ta.on_position(result.lat, result.lon, result.height)
             return []
         # our own outputs echoed back, or other data sets: not for us
@@ -269,8 +221,8 @@ class Firmware:
             out += self.codec.encode_accuracy(self._accuracy())
         if sched.diag_due(now_us):
             if (self.ta is not None and self.modes.mode in (Mode.FINE, Mode.ALIGNED)
-                    and self.integrity.converged(self.ta)):       # learned values worth keeping
-                self._good_cal = self.ta.calibration()
+                    and self.judge.converged(self.ta)):       # learned values worth keeping
+                self.cal.converged(self.ta)
             out += self.codec.encode_diagnostics(self._diagnostics())
             out += self.codec.encode_diag_sigma(build_diag_sigma(self.ta.uncertainty() if self.ta is not None else None))
         return out
@@ -331,11 +283,9 @@ class Firmware:
         self._last_imu = s
         self._last_imu_rx_us = now_us
         self.stats.imu_samples += 1
-        gid = self.grade_id
-        if gid is not None and gid.grade is None:
-            gid.push(s.tov_us, s.gyro, s.accel)
+        self.judge.on_imu(s.tov_us, s.gyro, s.accel)
         if self.ta is not None:
-            self._judged = None
+            self.judge.changed()
             self.ta.on_imu(s.tov_us, s.gyro, s.accel)
             if self.modes.mode is Mode.FAULT and self.ta.healthy:
                 self._set_mode(now_us, Mode.COASTING if self._master_lost(now_us) else Mode.FINE, "IMU data back")
@@ -353,10 +303,7 @@ class Firmware:
         if self.ta is not None:
             self.stats.realignments += 1
             if keep_learned and self.ta.healthy:
-                try:
-                    self._calibration = calmod.validate(self.ta.calibration())
-                except calmod.CalibrationError:
-                    pass   # keep the values it started from
+                self.cal.keep(self.ta)
         self.ta = None
         self.schedule.restart()
         self._last_fault_count = 0
@@ -392,12 +339,11 @@ class Firmware:
             self.modes.master_back(now_us, self._sigma_good())
         result = self.ta.on_master(meas)     # the engine owns the filter-period throttle
         if not self.ta.offered:              # skipped before the filter: nothing to follow up
-            return                           # (nor any change to the estimate: _judged stands)
-        self._judged = None
+            return                           # (nor any change to the estimate: the judgement stands)
+        self.judge.changed()
         if result is not None:
             self.stats.updates += 1
-            self.integrity.on_update(result)
-            self._judged = None
+            self.judge.on_update(result)
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
@@ -427,35 +373,13 @@ class Firmware:
     def _try_start(self, now_us: int, meas: MasterMeasurement) -> None:
         if self._last_imu is None or self._position is None:
             return
-        gid = self.grade_id
-        if gid is not None and not gid.ready:      # a few seconds of samples first
+        if not self.judge.may_start:               # a few seconds of samples first (adaptive grade)
             return
-        cal = self._calibration
-        self.ta = TransferAlignment(self._alignment_config(warm=cal is not None))
-        if cal is not None:
-            try:
-                self.ta.load_calibration(cal)
-            except ValueError as exc:
-                self._event(now_us, f"calibration not usable ({exc}): cold start")
-                self.ta = TransferAlignment(self._alignment_config())
+        self.ta = self.cal.engine(now_us, self.judge.alignment_config())
         p = self._position
-        self._judged = None
         self.ta.start(self._last_imu.tov_us, meas, p.lat, p.lon, p.height)
-        self.integrity.start(self.ta)
-        self._judged = None
+        self.judge.start(self.ta)
         self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
-
-    def _alignment_config(self, warm: bool = False) -> AlignmentConfig:
-        gid = self.grade_id
-        c = AlignmentConfig.from_firmware(self.cfg.alignment, self.cfg.rates,
-                                          grade=gid.grade if gid is not None else None,
-                                          thresholds=self.cfg.thresholds)
-        if warm:
-            # stored values are better known than the configured ones; not too tight, so that a
-            # unit re-mounted since the save still converges (the innovation gate adapts)
-            c = dc_replace(c, mounting_sigma=c.mounting_sigma * WARM_SIGMA_SCALE,
-                           lever_arm_sigma=c.lever_arm_sigma * WARM_SIGMA_SCALE)
-        return c
 
     # ------------------------------------------------------------------ modes
 
@@ -480,12 +404,9 @@ class Firmware:
             self._set_mode(now_us, Mode.COASTING, "master data lost: free inertial")
 
     def _judgement(self):
-        """(reported sigma, :class:`IntegrityState`) of the running engine's estimate now."""
-        j = self._judged
-        if j is None or j[0] is not self.ta:
-            sig = self.integrity.sigma(self.ta)
-            j = self._judged = (self.ta, sig, self.integrity.assess(sig))
-        return j[1], j[2]
+        """(reported sigma, :class:`IntegrityState`) of the running engine's estimate now (memoized
+        by :meth:`EstimateJudge.judgement`)."""
+        return self.judge.judgement(self.ta)
 
     def _sigma_good(self) -> bool:
         return self._judgement()[1].aligned_ok
@@ -516,7 +437,7 @@ class Firmware:
             self.flags.mark(SternStatus.OVERRUN, now_us)
         if not self.time.valid:
             st |= _TIME_INVALID
-        if self.warm_start:
+        if self.cal.warm_start:
             st |= _WARM_START
         return self.flags.word(now_us, st)     # plus the event flags raised within the last second
 
@@ -547,7 +468,7 @@ class Firmware:
                 roll = pitch = heading = 0.0
                 rate = (0.0, 0.0, 0.0)
         if judged is None:
-            judged = self.integrity.assess(None)
+            judged = self.judge.no_estimate()
         heading = heading % (2.0 * math.pi)
         status = self._status(now_us, _INCONSISTENT if judged.inconsistent else 0)
         out = SternOutput(tov_us=tov, roll=roll, pitch=pitch, heading=heading, rate_body=rate,

@@ -1,10 +1,20 @@
 """The firmware loop's parts on their own (no simulator): ship-time base, mode machine, status
-flags, output scheduler, IMU gate, the engine's filter-period throttle."""
+flags, output scheduler, IMU gate, the engine's filter-period throttle, the estimate judge (grade
+identification + integrity wiring + its memo), the calibration lifecycle."""
 from __future__ import annotations
 
+import math
+import random
+
 from firmware_py.alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
+from firmware_py.config import default_config
 from firmware_py.frames import ImuSample, Mode, SternStatus
+from firmware_py.grade_id import IDENTIFY_S
 from firmware_py.imu_gate import GYRO_MAX, GYRO_STEP_MAX, ImuGate
+from firmware_py.imu_model import imu_preset
+from firmware_py.integrity import Channel
+from firmware_py.judgement import EstimateJudge
+from firmware_py.learned_calibration import WARM_SIGMA_SCALE, LearnedCalibration
 from firmware_py.modes import ModeMachine
 from firmware_py.output_schedule import OutputScheduler, next_on_grid
 from firmware_py.ship_time import OFFSET_CREEP_US, ShipTimeBase, TimeVerdict
@@ -130,3 +140,106 @@ def test_engine_throttle_offers_sets_at_the_filter_period():
         offered.append(ta.offered)
     # every fifth 50 Hz set is offered (a filter period less half a master period after the last)
     assert [k for k, o in enumerate(offered, 1) if o] == [5, 10, 15]
+
+
+# ------------------------------------------------------------------ estimate judge
+
+M0 = MasterMeasurement(1_000_000, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+
+
+def _started(cfg: AlignmentConfig) -> TransferAlignment:
+    ta = TransferAlignment(cfg)
+    ta.start(1_000_000, M0, 0.7, 0.1, 0.0)
+    return ta
+
+
+def _config(imu_grade: str):
+    cfg = default_config()
+    cfg.alignment.imu_grade = imu_grade
+    return cfg
+
+
+def test_judge_holds_the_engine_back_until_the_grade_is_identified():
+    judge = EstimateJudge(_config("adaptive"))
+    m = imu_preset("consumer")
+    fs, rng = 200.0, random.Random(3)
+    gs, as_ = m.gyro_arw * math.sqrt(fs), m.accel_vrw * math.sqrt(fs)     # white noise of that density
+    t = 0
+    while not judge.may_start:
+        assert t <= (IDENTIFY_S + 0.1) * 1e6, "never identified"
+        judge.on_imu(t, [rng.gauss(0.0, gs) for _ in range(3)], [rng.gauss(0.0, as_) for _ in range(2)]
+                     + [9.8 + rng.gauss(0.0, as_)])
+        t += int(1e6 / fs)
+    assert t >= IDENTIFY_S * 1e6 and judge.grade_id.grade == "consumer"
+    assert judge.alignment_config().imu == imu_preset("consumer")
+    judge.on_imu(t, (5.0, 5.0, 5.0), (50.0, 50.0, 50.0))              # decided: no longer fed
+    assert judge.grade_id.grade == "consumer"
+    fixed = EstimateJudge(_config("adis16465"))                       # a configured preset: no wait
+    assert fixed.grade_id is None and fixed.may_start
+    assert fixed.alignment_config().imu == imu_preset("adis16465")
+
+
+def test_judge_memo_holds_until_the_estimate_or_the_monitor_changes():
+    judge = EstimateJudge(_config("adis16465"))
+    ta = _started(judge.alignment_config())
+    judge.start(ta)
+    sig, st = judge.judgement(ta)
+    assert judge.judgement(ta)[1] is st                               # asked again: the memo
+    assert sig == judge.integrity.sigma(ta) and st.roll_pitch is not Channel.NOT_REPORTED
+    for k in range(1, 21):                                            # the engine runs on, unseen ...
+        ta.on_imu(1_000_000 + 5_000 * k, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
+    assert judge.judgement(ta) == (sig, st)                           # ... until the loop says so
+    judge.changed()
+    assert judge.judgement(ta)[0] == judge.integrity.sigma(ta) != sig   # P grew over 0.1 s
+    other = _started(judge.alignment_config())                        # a new engine: judged afresh
+    assert judge.judgement(other)[0] == judge.integrity.sigma(other) != judge.integrity.sigma(ta)
+    judge.start(other)
+    assert judge.judgement(other)[0] == judge.integrity.sigma(other)
+
+    class Step:                                                       # the UpdateResult fields read
+        nis_vel = nis_att = 1e3
+    st0 = judge.judgement(other)[1]
+    for _ in range(judge.integrity.nis.cfg.window):
+        judge.on_update(Step())                                       # every step drops the memo
+    assert not st0.inconsistent and judge.judgement(other)[1].inconsistent
+    assert judge.no_estimate().roll_pitch is Channel.INVALID and not judge.no_estimate().att_valid
+
+
+# ------------------------------------------------------------------ calibration lifecycle
+
+CAL = {"mounting": (0.01, -0.02, 0.5), "lever_arm": (0.3, -24.1, 1.2),
+       "gyro_bias": (1e-4, -2e-4, 5e-5), "accel_bias": (0.01, -0.02, 0.003), "delay": 0.012,
+       "gyro_scale": (1e-4, -2e-4, 3e-4, 1e-5, -1e-5, 2e-5)}
+
+
+def test_calibration_cold_warm_and_a_stored_one_that_is_corrupt():
+    cfg, log = AlignmentConfig(), []
+    cold = LearnedCalibration(None, lambda t, text: log.append(text))
+    assert not cold.warm_start and cold.learned is None and not log
+    assert cold.engine(0, cfg).cfg == cfg
+    warm = LearnedCalibration(CAL, lambda t, text: log.append(text))
+    assert warm.warm_start and warm.learned == warm.start_from and log == ["warm start from stored calibration"]
+    ta = warm.engine(0, cfg)                    # start values loaded, their priors narrowed
+    assert ta.calibration()["lever_arm"] == CAL["lever_arm"]
+    assert ta.cfg.mounting_sigma == cfg.mounting_sigma * WARM_SIGMA_SCALE
+    assert ta.cfg.lever_arm_sigma == cfg.lever_arm_sigma * WARM_SIGMA_SCALE
+    bad = LearnedCalibration({**CAL, "delay": 5.0}, lambda t, text: log.append(text))
+    assert not bad.warm_start and bad.start_from is None and bad.learned is None
+    assert log[-1].startswith("stored calibration ignored") and "delay" in log[-1]
+
+
+def test_calibration_kept_on_restart_stored_only_when_converged():
+    log = []
+    lc = LearnedCalibration(CAL, lambda t, text: log.append((t, text)))
+    ta = lc.engine(0, AlignmentConfig())
+    ta.start(1_000_000, M0, 0.7, 0.1, 0.0)
+    ta.errors = ta.errors.with_calibration({"lever_arm": (0.5, -23.0, 1.0)})     # "learned"
+    lc.keep(ta)                                 # a restart: the next engine starts from it ...
+    assert lc.start_from["lever_arm"] == (0.5, -23.0, 1.0)
+    assert lc.engine(0, AlignmentConfig()).calibration()["lever_arm"] == (0.5, -23.0, 1.0)
+    assert lc.learned["lever_arm"] == CAL["lever_arm"]      # ... but it is not stored unconverged
+    lc.converged(ta)
+    assert lc.learned["lever_arm"] == (0.5, -23.0, 1.0)
+    lc.start_from = {"lever_arm": (0.0, 0.0, 1e6)}          # values that do not load: a cold start
+    assert lc.engine(7, AlignmentConfig()).cfg == AlignmentConfig()
+    assert log[-1][0] == 7 and log[-1][1].startswith("calibration not usable")
