@@ -65,6 +65,21 @@ class IntegrityState:
     inconsistent: bool          # STATUS_INCONSISTENT: windowed NIS outside its bounds
 
 
+@dataclass(slots=True)
+class _StepRecord:
+    """What :class:`AttitudeIntegrity` derives once per filter step (``epoch``): the NIS window's
+    verdicts and inflation (assess and sigma run per output; the window changes only at a step
+    or a start) and the consider terms of the filter last asked (``consider_kf``, its id())."""
+    epoch: int
+    consistent: bool
+    too_large: bool
+    inconsistent: bool          # the window full and not consistent
+    inflation: float
+    consider_kf: int | None = None
+    tilt_var: float = 0.0
+    rotation_var: float = 0.0
+
+
 def channel_state(sigma_rad: float, limit_deg: float, invalid_deg: float, inconsistent: bool) -> Channel:
     if not math.isfinite(sigma_rad) or math.degrees(sigma_rad) > invalid_deg:
         return Channel.INVALID
@@ -86,53 +101,50 @@ class AttitudeIntegrity:
         self._aligned_rp = math.radians(c.aligned_rp_sigma_deg)
         self._aligned_h = math.radians(c.aligned_heading_sigma_deg)
         self._p0_nabla: tuple | None = None
-        self._steps = 0             # filter steps seen: the consider terms change only there
-        self._terms = None          # (key, tilt consider var, rotation var, inflation)
-        # (steps, consistent, too large, inconsistent) of the NIS window: assess runs per output,
-        # the window changes only at a filter step (on_update) or a start
-        self._verdicts: tuple | None = None
+        # what the NIS window (and P) say changes only at a filter step or a start: both bump
+        # the epoch, the one key of the per-step record (_step_record)
+        self._epoch = 0
+        self._record: _StepRecord | None = None
 
     def start(self, ta) -> None:
         """A new alignment (``ta`` just started): a fresh NIS window, the accelerometer-bias prior
         the consider term measures observability against."""
         self.nis.reset()
-        self._terms = None
-        self._verdicts = None
+        self._epoch += 1
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 2))
 
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.nis.update((result.nis_vel, result.nis_att))
-        self._steps += 1
+        self._epoch += 1
+
+    def _step_record(self) -> "_StepRecord":
+        """This epoch's :class:`_StepRecord` (built at the first ask after a step or a start)."""
+        rec = self._record
+        if rec is None or rec.epoch != self._epoch:
+            mon = self.nis
+            consistent = mon.consistent()
+            rec = self._record = _StepRecord(self._epoch, consistent, mon.too_large(),
+                                             mon.full() and not consistent, mon.inflation())
+        return rec
 
     def sigma(self, ta) -> tuple[float, float, float]:
         """The (roll, pitch, heading) 1-sigma the unit reports, rad."""
         sig = ta.attitude_sigma()
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
-        key = (self._steps, id(ta.kf))     # P and the NIS window change only at a filter step
-        terms = self._terms
-        if terms is None or terms[0] != key:
+        rec = self._step_record()
+        if rec.consider_kf != id(ta.kf):        # another engine asked in the same epoch
             n0 = ta.layout.nabla.start
             P = ta.kf.P
             # consider magnitudes: the configured (or identified) grade's own misalignment 1-sigmas
             imu = ta.cfg.imu
-            cv = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
-                                                    self._p0_nabla, imu.accel_misalign_sigma)
-            terms = self._terms = (key, cv, consistency.case_rotation_variance(imu.gyro_misalign_sigma),
-                                  self.nis.inflation())
-        return consistency.honest_sigma(sig, terms[3], terms[1], terms[2])
-
-    def _nis_verdicts(self) -> tuple:
-        """(steps, consistent, too large, inconsistent) of the NIS window, derived once per filter
-        step (the same key idea as :meth:`sigma`'s consider terms)."""
-        v = self._verdicts
-        if v is None or v[0] != self._steps:
-            mon = self.nis
-            consistent = mon.consistent()
-            v = self._verdicts = (self._steps, consistent, mon.too_large(), mon.full() and not consistent)
-        return v
+            rec.tilt_var = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
+                                                              self._p0_nabla, imu.accel_misalign_sigma)
+            rec.rotation_var = consistency.case_rotation_variance(imu.gyro_misalign_sigma)
+            rec.consider_kf = id(ta.kf)
+        return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var)
 
     def converged(self, ta) -> bool:
         """Are the learned values (biases, mounting, lever arm) worth storing? The filter's *own*
@@ -141,7 +153,7 @@ class AttitudeIntegrity:
         they do not decide (an ADIS16470 never reaches ALIGNED, yet it learns its calibration)."""
         sr, sp, sh = ta.attitude_sigma()
         return (sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
-                and not (self.enabled and self._nis_verdicts()[2]))
+                and not (self.enabled and self._step_record().inconsistent))
 
     def assess(self, sigma: tuple | None) -> IntegrityState:
         """Judge one output with the reported ``sigma`` (None: no estimate)."""
@@ -153,9 +165,9 @@ class AttitudeIntegrity:
         if not self.enabled:        # the v1.0 rules
             return IntegrityState(*NOT_REPORTED, max(sigma) < self._invalid, tight, False)
         c = self.cfg
-        _, consistent, over, inconsistent = self._nis_verdicts()
-        rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, over)
-        hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, over)
+        rec = self._step_record()
+        rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, rec.too_large)
+        hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, rec.too_large)
         valid = rp is not Channel.INVALID and hd is not Channel.INVALID
-        ok = rp is Channel.GOOD and hd is Channel.GOOD and consistent and tight
-        return IntegrityState(rp, hd, valid, ok, inconsistent)
+        ok = rp is Channel.GOOD and hd is Channel.GOOD and rec.consistent and tight
+        return IntegrityState(rp, hd, valid, ok, rec.inconsistent)

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from firmware_py import consistency
 from firmware_py.integrity import AttitudeIntegrity, Channel, IntegrityConfig
 
 D = math.radians
@@ -12,6 +13,14 @@ D = math.radians
 class _Step:
     def __init__(self, nis):
         self.nis_vel = self.nis_att = nis
+
+
+def _started_engine():
+    from firmware_py.alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
+    ta = TransferAlignment(AlignmentConfig())
+    ta.start(1_000_000, MasterMeasurement(1_000_000, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)),
+             0.7, 0.1, 0.0)
+    return ta
 
 
 def monitor(nis: float | None = 3.0, **cfg) -> AttitudeIntegrity:
@@ -74,7 +83,6 @@ def test_switched_off_applies_the_v1_0_rules():
 def test_nis_verdicts_follow_every_filter_step_and_a_new_start():
     # assess derives the window's verdicts once per filter step: they must still change at the
     # step that changes them, and a new alignment (start) must forget them
-    from firmware_py.alignment import AlignmentConfig, MasterMeasurement, TransferAlignment
     m = monitor()
     sig = (D(0.01),) * 3
     assert m.assess(sig).aligned_ok and m.assess(sig).aligned_ok      # asked twice, one step
@@ -85,9 +93,40 @@ def test_nis_verdicts_follow_every_filter_step_and_a_new_start():
         assert steps <= m.nis.cfg.window
     st = m.assess(sig)
     assert not st.aligned_ok and st.roll_pitch is Channel.DEGRADED
-    ta = TransferAlignment(AlignmentConfig())
-    ta.start(1_000_000, MasterMeasurement(1_000_000, (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)),
-             0.7, 0.1, 0.0)
-    m.start(ta)                                 # a fresh window: not full, so neither verdict
+    m.start(_started_engine())                                 # a fresh window: not full, so neither verdict
     st = m.assess(sig)
     assert not st.inconsistent and not st.aligned_ok and st.roll_pitch is Channel.GOOD
+
+
+def test_one_filter_step_renews_the_reported_sigma_and_the_verdicts_together():
+    # sigma's inflation and consider terms and assess's verdicts come from one per-step record:
+    # the step that changes the NIS window and P must renew every part of it, for every engine
+    ta, other = _started_engine(), _started_engine()
+    m = AttitudeIntegrity(IntegrityConfig())
+    m.start(ta)
+    for _ in range(m.nis.cfg.window):
+        m.on_update(_Step(3.0))
+    small = (D(0.01),) * 3
+    before, st = m.sigma(ta), m.assess(small)
+    assert st.aligned_ok and m.sigma(ta) == before
+    n0 = ta.layout.nabla.start
+    p0 = (float(ta.kf.P[n0, n0]), float(ta.kf.P[n0 + 1, n0 + 1]))
+
+    def reference(engine):      # derived afresh, nothing remembered
+        P, imu = engine.kf.P, engine.cfg.imu
+        tilt = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])), p0,
+                                                  imu.accel_misalign_sigma)
+        return consistency.honest_sigma(engine.attitude_sigma(), m.nis.inflation(), tilt,
+                                        consistency.case_rotation_variance(imu.gyro_misalign_sigma))
+
+    assert before == reference(ta)
+    ta.kf.P[n0, n0] *= 0.25                     # the step observed the accelerometer bias ...
+    ta.kf.P[n0 + 1, n0 + 1] *= 0.25
+    m.on_update(_Step(60.0))                    # ... and its innovations were too large
+    after = m.sigma(ta)
+    assert after == reference(ta) and after != before
+    assert m.nis.inflation() > 1.0
+    st = m.assess(small)
+    assert st.inconsistent and not st.aligned_ok and st.roll_pitch is Channel.DEGRADED
+    assert m.sigma(other) == reference(other) != after      # another engine, the same step
+    assert m.sigma(ta) == after
