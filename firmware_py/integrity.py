@@ -135,7 +135,7 @@ class AttitudeIntegrity:
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
         rec = self._step_record()
-        if rec.consider_kf != id(ta.kf):        # another engine asked in the same epoch
+        if rec.consider_kf != id(ta.kf):        # first ask this epoch, or another engine
             n0 = ta.layout.nabla.start
             P = ta.kf.P
             # consider magnitudes: the configured (or identified) grade's own misalignment 1-sigmas
