@@ -71,6 +71,7 @@ from .error_model import ErrorModel, ModelParams, StateLayout
 from .imu_model import IMU_GRADES, IMU_PRESETS, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
 from .sensor_errors import SensorErrors, compensate
+from .state_blocks import block_sigmas
 from .stern_history import RATE_AVG, SternHistory
 from .strapdown import Strapdown, gravity
 
@@ -501,8 +502,7 @@ class TransferAlignment:
 
     def state_sigma(self) -> dict:
         """1-sigma per named state block (for tools and tests)."""
-        d = np.sqrt(np.maximum(np.diag(self.kf.P), 0.0))
-        return {b.name: tuple(float(v) for v in d[s]) for b, s in self.layout.blocks}
+        return block_sigmas(self.layout.blocks, self.kf.P)
 
     def uncertainty(self) -> dict:
         """1-sigma and prior variance left of the reported parameter blocks (firmware_py/observability.py)."""

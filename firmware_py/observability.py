@@ -20,13 +20,12 @@ sigma carries.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .quat import euler_jacobian
-from .state_blocks import BLOCKS
+from .state_blocks import BLOCKS, block_sigmas, sigmas
 
 # the blocks the DIAG_SIGMA set reports (state block name -> DiagSigma field)
 REPORTED = {"eps": "gyro_bias", "nabla": "accel_bias", "lever": "lever_arm", "mount": "mounting"}
@@ -56,8 +55,7 @@ def prior_uncertainty(cfg) -> dict[str, BlockUncertainty]:
     """Every reported block at its configured prior (a block the filter does not estimate, or
     before the filter starts): sigma from the block's initial variance, nothing learned."""
     by_name = {b.name: b for b in BLOCKS}
-    return {n: BlockUncertainty(tuple(math.sqrt(v) for v in by_name[n].variance(cfg)), (1.0,) * by_name[n].size)
-            for n in REPORTED}
+    return {n: BlockUncertainty(sigmas(by_name[n].variance(cfg)), (1.0,) * by_name[n].size) for n in REPORTED}
 
 
 def filter_uncertainty(cfg, layout, P: np.ndarray, p0_diag: np.ndarray, f0_diag: np.ndarray,
@@ -65,16 +63,15 @@ def filter_uncertainty(cfg, layout, P: np.ndarray, p0_diag: np.ndarray, f0_diag:
     """The reported blocks from the filter's covariance ``P`` (``p0_diag``: its diagonal at the
     filter's start, ``elapsed_s`` ago; ``f0_diag``/``qc_diag``: the model's own dynamics)."""
     out = prior_uncertainty(cfg)
+    blocks = [(b, s) for b, s in layout.blocks if b.name in REPORTED]
+    sig = block_sigmas(blocks, P)
     d = np.maximum(np.diag(P), 0.0)
-    for b, s in layout.blocks:
-        if b.name not in REPORTED:
-            continue
+    for b, s in blocks:
         prior = prior_variance(p0_diag[s], f0_diag[s], qc_diag[s], elapsed_s)
         left = tuple(float(v) for v in d[s] / np.maximum(prior, 1e-300))
         if b.name == "mount":       # the DIAG_MOUNTING angles are Euler angles of the mounting
             J = euler_jacobian(q_ms, right=True)
-            var = np.diag(J @ P[s, s] @ J.T)
+            out[b.name] = BlockUncertainty(sigmas(np.diag(J @ P[s, s] @ J.T)), left)
         else:
-            var = d[s]
-        out[b.name] = BlockUncertainty(tuple(float(math.sqrt(max(v, 0.0))) for v in var), left)
+            out[b.name] = BlockUncertainty(sig[b.name], left)
     return out

@@ -18,8 +18,9 @@ field if it feeds back; its F terms and H columns.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -89,3 +90,16 @@ BLOCKS: tuple[Block, ...] = (
 BLOCK_NAMES: tuple[str, ...] = tuple(b.name for b in BLOCKS)
 # the configuration switches (AlignmentConfig and config.AlignmentSection use these names)
 BLOCK_SWITCHES: tuple[str, ...] = tuple(dict.fromkeys(b.switch for b in BLOCKS if b.switch))
+
+
+def sigmas(variances) -> tuple[float, ...]:
+    """1-sigma of each variance (a negative one, round-off of a covariance, counts as 0)."""
+    return tuple(math.sqrt(max(float(v), 0.0)) for v in variances)
+
+
+def block_sigmas(blocks: Iterable[tuple[Block, slice]], P: np.ndarray) -> dict[str, tuple[float, ...]]:
+    """1-sigma per named block from the covariance ``P`` (``blocks``: a layout's (block, slice)
+    pairs, :attr:`firmware_py.error_model.StateLayout.blocks`); the one place both the engine's
+    :meth:`~firmware_py.alignment.TransferAlignment.state_sigma` and the DIAG_SIGMA set take it."""
+    d = np.diag(P)
+    return {b.name: sigmas(d[s]) for b, s in blocks}

@@ -78,3 +78,22 @@ def test_a_new_block_needs_only_its_declaration(monkeypatch):
     x = np.zeros(ta.layout.n)
     x[38] = 3.5
     assert not ta._plausible(x)
+
+
+def test_diag_sigma_blocks_are_the_engines_block_sigmas():
+    # one place for sqrt(diag P) per block: the DIAG_SIGMA set reports what state_sigma says
+    # (the mounting in Euler angles of the mounting, the Jacobian of q_ms applied to its block)
+    from firmware_py.observability import REPORTED, prior_uncertainty
+    ta = _started()
+    n = ta.layout.n
+    A = np.random.default_rng(4).normal(size=(n, n)) * 1e-3
+    ta.kf.P = ta.kf.P + A @ A.T             # correlated, as after updates
+    u, sig = ta.uncertainty(), ta.state_sigma()
+    assert set(u) == set(REPORTED)
+    for name in ("eps", "nabla", "lever"):
+        assert u[name].sigma == sig[name]
+    assert u["mount"].sigma == pytest.approx(sig["mount"], rel=0.05) and u["mount"].sigma != sig["mount"]
+    assert sb.block_sigmas([(sb.BLOCKS[0], slice(0, 3))], -np.eye(3)) == {"dv": (0.0, 0.0, 0.0)}
+    # before the filter starts: the declared prior variances
+    pu = prior_uncertainty(ta.cfg)
+    assert pu["lever"].sigma == pytest.approx((ta.cfg.lever_arm_sigma,) * 3) and pu["lever"].left == (1.0,) * 3
