@@ -5,6 +5,8 @@ Every writing command goes through :class:`OutputFiles`:
 - each final path is checked against the command's inputs (same path or same inode, through
   hard links and symlinks) before anything is opened: ``shipatt replay X -o X`` must not truncate
   the sea-trial log X;
+- and against the command's other outputs (two outputs on one file would interleave, the second
+  rename would drop the first): ``--nmea0183 file:A --n2k-log A`` is refused, naming both options;
 - each file is written to a temporary name in the final directory (created if missing) and
   renamed over the final name by :meth:`OutputFiles.commit` (``os.replace``: atomic on POSIX), so a
   crash or Ctrl-C never leaves a half file that looks complete;
@@ -49,6 +51,27 @@ def refuse_inputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | o
                 raise OutputError(f"{out}: is the input {i}; refusing to overwrite it (choose another {option})")
 
 
+def refuse_output(final: str | os.PathLike, option: str, inputs: Iterable[str | os.PathLike | None],
+                  others: Iterable[tuple[str, str | os.PathLike]] = ()) -> None:
+    """Raise :class:`OutputError` if the output ``final`` (named by ``option``) is one of the
+    ``inputs`` or the file of another output (``others``: (option, path) pairs): two outputs on one
+    file would interleave, or the second would replace the first."""
+    refuse_inputs([final], inputs, option)
+    for other_opt, other in others:
+        if same_file(final, other):
+            raise OutputError(f"{option} {final}: same file as {other_opt} {other}")
+
+
+def refuse_outputs(files: Iterable[tuple[str, str | os.PathLike]],
+                   inputs: Iterable[str | os.PathLike | None] = ()) -> None:
+    """:func:`refuse_output` over a command's (option, path) outputs, for a command that writes
+    them in place (a live run's ``file:`` NMEA target) rather than through :class:`OutputFiles`."""
+    ins, seen = [i for i in inputs if i is not None], []
+    for opt, p in files:
+        refuse_output(p, opt, ins, seen)
+        seen.append((opt, p))
+
+
 class OutputFiles:
     """A command's output files, committed together at the end (a context manager).
 
@@ -58,15 +81,17 @@ class OutputFiles:
 
     def __init__(self, inputs: Iterable[str | os.PathLike | None] = ()) -> None:
         self.inputs = [i for i in inputs if i is not None]
-        self._files: dict[Path, Path] = {}        # final -> temporary
+        # final -> (temporary, the option that named it: for the hint when another output is on it)
+        self._files: dict[Path, tuple[Path, str]] = {}
         self._made: list[Path] = []                # directories this created (removed again on abort if empty)
 
     def path(self, final: str | os.PathLike, option: str = "-o") -> Path:
         """The temporary path to write instead of ``final`` (same directory, same suffix, so
         e.g. numpy's savez does not append another ``.npz``). ``option``: the command-line option
-        that named ``final``, for the hint when it is an input."""
+        that named ``final``, for the hint when it is an input or another output's file. Each
+        final is asked for once."""
         final_p = Path(final)
-        refuse_inputs([final_p], self.inputs, option)
+        refuse_output(final_p, option, self.inputs, [(opt, f) for f, (_, opt) in self._files.items()])
         if final_p.is_dir():
             raise OutputError(f"{final_p}: is a directory, not a file")
         try:
@@ -75,15 +100,13 @@ class OutputFiles:
             self._made += missing
         except OSError as exc:
             raise OutputError(f"{final_p.parent}: cannot create the output directory: {exc.strerror}") from None
-        if final_p in self._files:
-            return self._files[final_p]
         tmp = final_p.with_name(f".{final_p.stem}.tmp{os.getpid()}{final_p.suffix}")
-        self._files[final_p] = tmp
+        self._files[final_p] = (tmp, option)
         return tmp
 
     def commit(self) -> list[Path]:
         done = []
-        for final, tmp in self._files.items():
+        for final, (tmp, _) in self._files.items():
             if tmp.exists():
                 os.replace(tmp, final)
                 done.append(final)
@@ -91,7 +114,7 @@ class OutputFiles:
         return done
 
     def abort(self, interrupted: bool = False) -> None:
-        for final, tmp in self._files.items():
+        for final, (tmp, _) in self._files.items():
             if not tmp.exists():
                 continue
             size = tmp.stat().st_size

@@ -98,3 +98,36 @@ def test_ctrl_c_keeps_every_output_as_partial(sim, tmp_path, monkeypatch):
         assert p.with_name(p.name + outfiles.PARTIAL_SUFFIX).stat().st_size > 0, p
     assert {final for final, _, _ in outfiles.INTERRUPTED} == {out, nmea, n2k}
     assert not _temporaries(tmp_path)
+
+
+def test_two_outputs_on_one_file_are_refused_by_output_files_naming_both_options(tmp_path):
+    # every command writing through OutputFiles gets the check: by path, spelling, symlink, hard link
+    a = tmp_path / "new" / "a.log"
+    existing = tmp_path / "b.log"
+    existing.write_text("kept\n")
+    sym, link = tmp_path / "sym.log", tmp_path / "link.log"
+    sym.symlink_to(existing)
+    os.link(existing, link)
+    for first, second in ((a, a), (a, tmp_path / "new" / ".." / "new" / "a.log"), (existing, sym), (existing, link)):
+        with pytest.raises(outfiles.OutputError) as e:
+            with outfiles.OutputFiles() as outs:
+                outs.path(first, "-o")
+                outs.path(second, "--n2k-log")
+        assert str(e.value) == f"--n2k-log {second}: same file as -o {first}"
+        assert not (tmp_path / "new").exists() and existing.read_text() == "kept\n"
+    with outfiles.OutputFiles() as outs:       # two files, one directory: both written
+        outs.path(tmp_path / "x.log").write_text("x")
+        outs.path(tmp_path / "y.log", "--n2k-log").write_text("y")
+    assert (tmp_path / "x.log").read_text() == "x" and (tmp_path / "y.log").read_text() == "y"
+
+
+def test_replay_with_two_outputs_on_one_file_is_one_line_and_writes_nothing(sim, tmp_path, capsys):
+    out, nmea = tmp_path / "out.log", tmp_path / "out.nmea"
+    for extra, names in ((["--n2k-log", out], ["--n2k-log", "-o"]),
+                         (["--nmea0183", f"file:{nmea}", "--n2k-log", nmea], ["--n2k-log", "--nmea0183"]),
+                         (["--nmea0183", f"file:{nmea}", "--nmea0183", f"file:{nmea}"], ["--nmea0183"])):
+        rc = replay.main([str(sim / "bus.log"), "-o", str(out), *map(str, extra)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and "same file as" in err[0], (extra, err)
+        assert all(n in err[0] for n in names), (extra, err)
+        assert not out.exists() and not nmea.exists() and not _temporaries(tmp_path)

@@ -103,26 +103,16 @@ def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str 
     return files
 
 
-def _refuse_shared(files: list[tuple[str, str]]) -> None:
-    """Two outputs on one file would interleave: refused (OutputError), naming both options."""
-    from drivers.outfiles import OutputError, same_file
-    for k, (opt, p) in enumerate(files):
-        for other_opt, other in files[:k]:
-            if same_file(p, other):
-                raise OutputError(f"{opt} {p}: same file as {other_opt} {other}")
-
-
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 nmea_targets: list[str] = (), n2k_log: str | None = None, strict: bool = True,
                 inputs: list[str | None] = ()) -> dict:
     """Replay ``in_path`` into ``out_path`` (and the NMEA outputs). Every file goes through one
     ``drivers.outfiles.OutputFiles``: refused if it is an input (``in_path`` or ``inputs``: the
-    configuration), written under a temporary name and renamed at the end, kept as ``.partial``
-    on Ctrl-C."""
+    configuration) or another output's file, written under a temporary name and renamed at the
+    end, kept as ``.partial`` on Ctrl-C."""
     from drivers.outfiles import OutputFiles
 
     files = file_outputs(out_path, cfg, nmea_targets, n2k_log)
-    _refuse_shared(files)
     with OutputFiles(inputs=[in_path, *inputs]) as outs:
         temp = {p: outs.path(p, opt) for opt, p in files}      # every refusal before anything is read
         return _replay(in_path, temp, out_path, cfg, progress, nmea_targets, n2k_log, strict)
