@@ -77,6 +77,26 @@ def test_import_and_sim_refuse_to_overwrite_their_inputs(tmp_path):
     assert digest(toml) == before
 
 
+def test_run_refuses_a_file_nmea_target_on_a_file_it_reads(tmp_path):
+    # a live run writes its file: NMEA target in place: over the configuration it was given or
+    # the calibration it keeps, that file would be lost
+    state = tmp_path / "cal.json"
+    state.write_text("{}\n")
+    cfg = tmp_path / "fw.toml"
+    cfg.write_text(f'[calibration]\nstate_file = "{state}"\n')
+    before = {p: digest(p) for p in (cfg, state)}
+    for target in (cfg, state):
+        one_line_error(shipatt("run", "--interface", "virtual", "--duration", "0.2", "--config", cfg,
+                               "--nmea0183", f"file:{target}"), str(target), "--nmea0183", "input")
+    assert {p: digest(p) for p in (cfg, state)} == before
+    # two targets on one file: the configuration's and the command line's
+    nmea = tmp_path / "a.nmea"
+    cfg.write_text(f'[nmea0183]\ntarget = "file:{nmea}"\n')
+    one_line_error(shipatt("run", "--interface", "virtual", "--duration", "0.2", "--config", cfg,
+                           "--nmea0183", f"file:{nmea}"), "--nmea0183", "[nmea0183] target")
+    assert not nmea.exists()
+
+
 def test_replay_and_import_create_missing_output_directories(sim, tmp_path):
     out = tmp_path / "a" / "b" / "out.log"
     r = shipatt("replay", sim / "bus.log", "-o", out)

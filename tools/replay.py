@@ -89,15 +89,20 @@ class LogCheck:
         self.frames = n
 
 
-def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str | None = None) -> list[tuple[str, str]]:
-    """(option, path) of every file a replay writes: the output log, ``file:`` NMEA 0183 targets
-    (the configuration's and the command line's), the NMEA 2000 log. A bad target raises
-    ValueError (``firmware_py.nmea0183.parse_target``)."""
+def nmea_file_targets(cfg, nmea_targets: list[str] = ()) -> list[tuple[str, str]]:
+    """(option, path) of every ``file:`` NMEA 0183 target (the configuration's and the command
+    line's). A bad target raises ValueError (``firmware_py.nmea0183.parse_target``)."""
     from firmware_py.nmea0183 import parse_target
     texts = ([("[nmea0183] target", cfg.nmea0183.target)] if cfg.nmea0183.target else []) + \
         [("--nmea0183", t) for t in nmea_targets]
     targets = [(opt, parse_target(t)) for opt, t in texts]
-    files = [("-o", out_path)] + [(opt, t.path) for opt, t in targets if t.kind == "file"]
+    return [(opt, t.path) for opt, t in targets if t.kind == "file"]
+
+
+def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str | None = None) -> list[tuple[str, str]]:
+    """(option, path) of every file a replay writes: the output log, the ``file:`` NMEA 0183
+    targets (:func:`nmea_file_targets`), the NMEA 2000 log."""
+    files = [("-o", out_path)] + nmea_file_targets(cfg, nmea_targets)
     if n2k_log:
         files.append(("--n2k-log", n2k_log))
     return files

@@ -160,17 +160,22 @@ def _run(args) -> int:
     from drivers.bus import BusConfig, BusConfigError, CanPort
     from drivers.busretry import TRANSIENT, BusLostWatch, open_with_retry
     from drivers.firmware_host import StopFlag, run_live
+    from drivers.outfiles import refuse_outputs
     from drivers.sdnotify import Notifier, ServiceHeartbeat
     from firmware_py.codec import Codec
     from firmware_py.config import ConfigError
     from firmware_py.loop import Firmware
     from tools.configtool import load
+    from tools.replay import nmea_file_targets
 
     try:
         cfg = load(args.config)
         bus = BusConfig(interface=args.interface or cfg.bus.interface, channel=args.channel or cfg.bus.channel,
                         bitrate=cfg.bus.bitrate)
         codec = Codec.from_file(None, cfg.ids or None)
+        # a file: NMEA target is written in place: never over a file the unit reads
+        refuse_outputs(nmea_file_targets(cfg, args.nmea0183),
+                       [args.config, cfg.calibration.state_file or None, cfg.nmea2000.address_file or None])
     except (ConfigError, BusConfigError, ValueError) as exc:
         log.error("configuration error: %s (exit %d)", exc, exitcodes.CONFIG)
         return exitcodes.CONFIG
