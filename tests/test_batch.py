@@ -118,6 +118,14 @@ def test_cli_bad_inputs_are_one_line_each_and_inputs_are_never_outputs(logs, tmp
     assert batch.main([str(inside), "-o", str(tmp_path / "out2")]) == 2
     assert "choose another -o" in capsys.readouterr().err
     assert inside.read_bytes() == before and not (tmp_path / "out2" / batch.TABLE_CSV).exists()
+    # so is a configuration there: the per-log folder it is in would be replaced whole
+    cfg = tmp_path / "out3" / batch.unique_names([good])[0] / "fw.toml"
+    cfg.parent.mkdir(parents=True)
+    cfg.write_text("[bus]\nbitrate = 500000\n")
+    assert batch.main([good, "-o", str(tmp_path / "out3"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(cfg) in err[0] and "choose another -o" in err[0]
+    assert cfg.read_text() == "[bus]\nbitrate = 500000\n" and not (tmp_path / "out3" / batch.TABLE_CSV).exists()
     assert batch.main([good, "-o", str(tmp_path / "out"), "--workers", "0"]) == 2
     assert batch.main([good, "-o", good]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 2

@@ -328,7 +328,9 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not out.is_dir():
         print(f"shipatt batch: -o {args.output}: exists and is not a directory", file=sys.stderr)
         return 2
-    clash = overwritten_input(args.logs, args.output, unique_names(args.logs))
+    # the configuration too: a per-log folder is replaced whole, whatever it held
+    clash = overwritten_input([*args.logs, *([args.config] if args.config else [])], args.output,
+                              unique_names(args.logs))
     if clash is not None:
         print(f"shipatt batch: {clash}: an input inside the output directory's per-log outputs; "
               f"choose another -o", file=sys.stderr)
