@@ -97,6 +97,14 @@ def test_run_refuses_a_file_nmea_target_on_a_file_it_reads(tmp_path):
     assert not nmea.exists()
 
 
+@pytest.mark.parametrize("which", ["accuracy", "speed"])
+def test_bench_refuses_results_over_its_markdown(which, tmp_path):
+    md = tmp_path / "B.md"
+    md.write_text("# mine\n\nkept\n")
+    one_line_error(shipatt("bench", which, "--quick", "-o", md, "--results", md), "--results", "-o", str(md))
+    assert md.read_text() == "# mine\n\nkept\n"
+
+
 def test_replay_and_import_create_missing_output_directories(sim, tmp_path):
     out = tmp_path / "a" / "b" / "out.log"
     r = shipatt("replay", sim / "bus.log", "-o", out)

@@ -51,6 +51,13 @@ def _output_path(args) -> str:
     return COMMITTED
 
 
+def _refuse_results_on_output(ap, args) -> None:
+    """The markdown (-o) is edited in place, its other sections kept: --results over it would lose them."""
+    from drivers.outfiles import same_file
+    if args.results and same_file(args.results, args.output):
+        ap.error(f"--results {args.results}: same file as -o {args.output}, whose other sections would be lost")
+
+
 def _accuracy(argv: list[str]) -> int:
     ap = Parser(prog="shipatt bench accuracy",
                                  description="accuracy matrix -> BENCHMARKS.md (accuracy section)")
@@ -72,6 +79,7 @@ def _accuracy(argv: list[str]) -> int:
     _output_options(ap, "accuracy")
     args = ap.parse_args(argv)
     args.output = _output_path(args)
+    _refuse_results_on_output(ap, args)
 
     from bench import accuracy as acc
     from bench.common import command_line, machine_info, machine_markdown, write_section
@@ -144,6 +152,7 @@ def _speed(argv: list[str]) -> int:
     _output_options(ap, "speed")
     args = ap.parse_args(argv)
     args.output = _output_path(args)
+    _refuse_results_on_output(ap, args)
 
     from bench import speed
     from bench.common import command_line, machine_info, machine_markdown, write_section
