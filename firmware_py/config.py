@@ -403,24 +403,29 @@ def _build(cls, raw: Any, where: str):
     return cls(**kwargs)
 
 
+# what a TOML value of a scalar field must be (TOML's true is not a number here, though Python's is)
+SCALAR_EXPECTED: dict[type, str] = {bool: "true or false", float: "a number", int: "an integer", str: "a string"}
+
+
+def coerce_scalar(path: str, value: Any, hint: type, error: type[Exception] = ConfigError) -> Any:
+    """``value`` for a field of scalar type ``hint`` (a key of :data:`SCALAR_EXPECTED`), an int
+    widened for a float; anything else raises ``error`` naming ``path`` (the configuration's and
+    the simulator's scenario files share this rule)."""
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is str:
+        ok = isinstance(value, str)
+    else:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float) if hint is float else int)
+    if not ok:
+        raise error(f"{path}: expected {SCALAR_EXPECTED[hint]}, got {value!r}")
+    return float(value) if hint is float else value
+
+
 def _coerce(path: str, value: Any, hint: Any) -> Any:
     origin = getattr(hint, "__origin__", None)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{path}: expected true or false, got {value!r}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{path}: expected a number, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: expected an integer, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{path}: expected a string, got {value!r}")
-        return value
+    if hint in SCALAR_EXPECTED:
+        return coerce_scalar(path, value, hint)
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{path}: expected a list, got {value!r}")

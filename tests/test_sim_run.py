@@ -52,6 +52,12 @@ def test_overrides_and_validation():
         Scenario.from_toml('name = "x"\nspeed = 3\n')
     with pytest.raises(ValueError, match="expected a number"):
         Scenario.from_toml('duration_s = "long"\n')
+    # the configuration's rule for scalars (firmware_py.config.coerce_scalar): true is not a number
+    with pytest.raises(ValueError, match="duration_s: expected a number, got True"):
+        Scenario.from_toml('duration_s = true\n')
+    with pytest.raises(ValueError, match="ship.sea_state: expected an integer, got 1.5"):
+        Scenario.from_toml('[ship]\nsea_state = 1.5\n')
+    assert Scenario.from_toml('duration_s = 12\n').duration_s == 12.0
 
 
 def test_sea_state_amplitudes_in_the_motion():

@@ -10,6 +10,8 @@ import math
 import tomllib
 import typing
 
+from firmware_py.config import SCALAR_EXPECTED, coerce_scalar
+
 
 def _scalar(v) -> str:
     if isinstance(v, bool):
@@ -96,18 +98,8 @@ def _convert(hint, v, where: str):
         if not isinstance(v, list):
             raise ValueError(f"{where}: expected an array")
         return tuple(float(x) if args and args[0] is float else x for x in v)
-    if hint is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"{where}: expected a number, got {v!r}")
-        return float(v)
-    if hint is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ValueError(f"{where}: expected an integer, got {v!r}")
-        return v
-    if hint is str and not isinstance(v, str):
-        raise ValueError(f"{where}: expected a string, got {v!r}")
-    if hint is bool and not isinstance(v, bool):
-        raise ValueError(f"{where}: expected true/false, got {v!r}")
+    if hint in SCALAR_EXPECTED:
+        return coerce_scalar(where, v, hint, ValueError)
     return v
 
 
