@@ -89,27 +89,23 @@ class LogCheck:
         self.frames = n
 
 
-def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str | None = None) -> list[tuple[str, str]]:
-    """(option, path) of every file a replay writes: the output log, ``file:`` NMEA 0183 targets
-    (the configuration's and the command line's), the NMEA 2000 log. A bad target raises
-    ValueError (``firmware_py.nmea0183.parse_target``)."""
+def nmea_file_targets(cfg, nmea_targets: list[str] = ()) -> list[tuple[str, str]]:
+    """(option, path) of every ``file:`` NMEA 0183 target (the configuration's and the command
+    line's). A bad target raises ValueError (``firmware_py.nmea0183.parse_target``)."""
     from firmware_py.nmea0183 import parse_target
     texts = ([("[nmea0183] target", cfg.nmea0183.target)] if cfg.nmea0183.target else []) + \
         [("--nmea0183", t) for t in nmea_targets]
     targets = [(opt, parse_target(t)) for opt, t in texts]
-    files = [("-o", out_path)] + [(opt, t.path) for opt, t in targets if t.kind == "file"]
+    return [(opt, t.path) for opt, t in targets if t.kind == "file"]
+
+
+def file_outputs(out_path: str, cfg, nmea_targets: list[str] = (), n2k_log: str | None = None) -> list[tuple[str, str]]:
+    """(option, path) of every file a replay writes: the output log, the ``file:`` NMEA 0183
+    targets (:func:`nmea_file_targets`), the NMEA 2000 log."""
+    files = [("-o", out_path)] + nmea_file_targets(cfg, nmea_targets)
     if n2k_log:
         files.append(("--n2k-log", n2k_log))
     return files
-
-
-def _refuse_shared(files: list[tuple[str, str]]) -> None:
-    """Two outputs on one file would interleave: refused (OutputError), naming both options."""
-    from drivers.outfiles import OutputError, same_file
-    for k, (opt, p) in enumerate(files):
-        for other_opt, other in files[:k]:
-            if same_file(p, other):
-                raise OutputError(f"{opt} {p}: same file as {other_opt} {other}")
 
 
 def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
@@ -117,12 +113,11 @@ def replay_file(in_path: str, out_path: str, cfg, progress: bool | None = None,
                 inputs: list[str | None] = ()) -> dict:
     """Replay ``in_path`` into ``out_path`` (and the NMEA outputs). Every file goes through one
     ``drivers.outfiles.OutputFiles``: refused if it is an input (``in_path`` or ``inputs``: the
-    configuration), written under a temporary name and renamed at the end, kept as ``.partial``
-    on Ctrl-C."""
+    configuration) or another output's file, written under a temporary name and renamed at the
+    end, kept as ``.partial`` on Ctrl-C."""
     from drivers.outfiles import OutputFiles
 
     files = file_outputs(out_path, cfg, nmea_targets, n2k_log)
-    _refuse_shared(files)
     with OutputFiles(inputs=[in_path, *inputs]) as outs:
         temp = {p: outs.path(p, opt) for opt, p in files}      # every refusal before anything is read
         return _replay(in_path, temp, out_path, cfg, progress, nmea_targets, n2k_log, strict)
