@@ -22,7 +22,8 @@ Modelling choices beyond the paper (details in the code comments):
   the estimate in it, the unobservable phi/mu direction would leak false information;
 * the gyro/accelerometer bias states carry the residual turn-on bias (constant) plus the Markov
   instability, so the filter's Markov tau is at least ``bias_model_tau_s`` (3600 s) with the
-  sigma scaled to keep the IMU's random-walk rate 2 sigma^2 / tau;
+  sigma scaled to keep the IMU's random-walk rate 2 sigma^2 / tau; the accelerometer's rate
+  also allows its warm-up drift (``ImuNoise.accel_bias_thermal``);
 * gyro scale factors and symmetric misalignment (6 random constants, ``estimate_gyro_scale``):
   under ship roll they make attitude errors that a bias-only model pushes into the mounting
   estimate (0.07 deg of roll error in the simulator's sea state 5 without them, 0.01 with);
@@ -92,11 +93,15 @@ class TransferAlignment:
         # turn-on bias fades away (false information that makes it overconfident). The filter's
         # tau is therefore at least bias_model_tau_s, with sigma scaled so the driving noise
         # 2 sigma^2 / tau (the short-term random-walk rate) stays the IMU's.
+        # The accelerometer's warm-up drift (tempco x temperature rise, an exponential approach with
+        # about the bias tau) joins the instability in that rate: its change over a run is what
+        # the Markov sigma must allow, or calm water turns the drift into tilt (consistency.md).
         tg = max(imu.gyro_tau, cfg.bias_model_tau_s)
         ta = max(imu.accel_tau, cfg.bias_model_tau_s)
+        accel_drift = math.hypot(imu.accel_bias_instability, imu.accel_bias_thermal)
         self.model = ErrorModel(self.layout, ModelParams(
             imu.gyro_arw, imu.accel_vrw, imu.gyro_bias_instability * math.sqrt(tg / imu.gyro_tau),
-            tg, imu.accel_bias_instability * math.sqrt(ta / imu.accel_tau), ta,
+            tg, accel_drift * math.sqrt(ta / imu.accel_tau), ta,
             cfg.flexure_sigma, cfg.flexure_beta))
         self._H = np.zeros((meas.N_MEAS, self.layout.n))
         self._period_us = int(round(cfg.update_period_s * 1e6))

@@ -15,6 +15,11 @@ DEG_H = math.pi / 180.0 / 3600.0          # deg/h -> rad/s
 ARW = math.pi / 180.0 / 60.0              # deg/sqrt(h) -> rad/sqrt(s)
 VRW = 1.0 / 60.0                          # m/s/sqrt(h) -> m/s/sqrt(s)
 UG = 9.80665e-6                           # micro-g -> m/s^2
+MG_K = 9.80665e-3                         # milli-g per kelvin -> m/s^2/K
+# Case temperature rise from switch-on to thermal equilibrium (self-heating in a closed enclosure),
+# K. An assumption of the same order as the simulator's widened model (tools/sim/sensors.py
+# WidenedGrade.warmup_k); it turns a datasheet tempco into the bias change a run can see.
+WARMUP_RISE_K = 8.0
 
 
 @dataclass(frozen=True)
@@ -32,11 +37,17 @@ class ImuNoise:
     gyro_misalign_sigma: float = radians(0.05)   # symmetric axis misalignment, rad
     accel_scale_sigma: float = 1e-3              # accelerometer scale-factor error, fraction
     accel_misalign_sigma: float = radians(0.035)  # accelerometer symmetric misalignment, rad
+    # 1-sigma change of the accelerometer bias while the unit warms up (tempco x WARMUP_RISE_K),
+    # m/s^2. The in-run instability alone (13 ug on an ADIS16470) cannot follow a 0.2 mg warm-up
+    # ramp; in calm water the filter then puts the drift into the tilt while its sigma shrinks
+    # (docs/consistency.md, "Known gap"). The filter's bias Markov sigma covers both.
+    accel_bias_thermal: float = 0.0
 
     def __post_init__(self):
         for k in ("gyro_arw", "accel_vrw", "gyro_bias_instability", "accel_bias_instability",
                   "gyro_bias_sigma", "accel_bias_sigma", "gyro_scale_sigma",
-                  "gyro_misalign_sigma", "accel_scale_sigma", "accel_misalign_sigma"):
+                  "gyro_misalign_sigma", "accel_scale_sigma", "accel_misalign_sigma",
+                  "accel_bias_thermal"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"ImuNoise.{k} must be finite and >= 0, got {v!r}")
@@ -46,26 +57,29 @@ class ImuNoise:
                 raise ValueError(f"ImuNoise.{k} must be finite and > 0 s, got {v!r}")
 
     # Datasheet typicals (in-run bias stability, ARW, VRW; Analog Devices ADIS16465/ADIS16470
-    # data sheets). Turn-on sigmas and correlation times are assumptions, the same as the
+    # data sheets; accelerometer bias tempco of the class, 0.01/0.05/0.2 mg/K). Turn-on sigmas and correlation times are assumptions, the same as the
     # scenario simulator's (tools/sim/sensors.py) so the filter is tuned for what is simulated.
     @classmethod
     def adis16465(cls) -> "ImuNoise":
         return cls(0.15 * ARW, 0.012 * VRW, 2.0 * DEG_H, 300.0, 3.6 * UG, 300.0,
                    radians(0.05), 2e-3 * 9.80665, 1e-3, radians(0.05),
-                   accel_scale_sigma=1e-3, accel_misalign_sigma=radians(0.035))
+                   accel_scale_sigma=1e-3, accel_misalign_sigma=radians(0.035),
+                   accel_bias_thermal=0.01 * MG_K * WARMUP_RISE_K)
 
     @classmethod
     def adis16470(cls) -> "ImuNoise":
         return cls(0.34 * ARW, 0.037 * VRW, 8.0 * DEG_H, 300.0, 13.0 * UG, 300.0,
                    radians(0.2), 5e-3 * 9.80665, 3e-3, radians(0.1),
-                   accel_scale_sigma=3e-3, accel_misalign_sigma=radians(0.1))
+                   accel_scale_sigma=3e-3, accel_misalign_sigma=radians(0.1),
+                   accel_bias_thermal=0.05 * MG_K * WARMUP_RISE_K)
 
     @classmethod
     def consumer(cls) -> "ImuNoise":
         # generic consumer MEMS (assumed values)
         return cls(0.8 * ARW, 0.1 * VRW, 20.0 * DEG_H, 100.0, 100.0 * UG, 100.0,
                    radians(1.0), 30e-3 * 9.80665, 1e-2, radians(0.5),
-                   accel_scale_sigma=1e-2, accel_misalign_sigma=radians(0.5))
+                   accel_scale_sigma=1e-2, accel_misalign_sigma=radians(0.5),
+                   accel_bias_thermal=0.2 * MG_K * WARMUP_RISE_K)
 
 
 # grade name (config key ``alignment.imu_grade``) -> preset; the choice list is derived from it

@@ -7,6 +7,7 @@ import pytest
 from firmware_py.config import AlignmentSection
 from firmware_py.imu_model import DEFAULT_IMU_GRADE, IMU_GRADE_CHOICES, IMU_GRADES, imu_preset
 from tools.sim.sensors import IMU_GRADES as SIM_GRADES
+from tools.sim.sensors import WIDENED_GRADES
 
 # the consumer preset is "assumed values": the filter assumes somewhat more white noise than the
 # simulator's consumer part has (a conservative tuning for an unknown sensor); the ADIS presets
@@ -37,6 +38,14 @@ def test_firmware_preset_matches_simulated_grade(grade):
             assert b <= a <= 2.0 * b, f"{grade}.{name}: firmware {a!r} vs simulator {b!r}"
         else:
             assert a == pytest.approx(b, rel=1e-12), f"{grade}.{name}: firmware {a!r} != simulator {b!r}"
+
+
+@pytest.mark.parametrize("grade", IMU_GRADES)
+def test_warmup_drift_matches_the_widened_model(grade):
+    # the bias change the filter allows for warming up is the widened model's tempco times its
+    # temperature rise: the simulated drift the "Known gap" of docs/consistency.md traced
+    fw, wide = imu_preset(grade), WIDENED_GRADES[grade]
+    assert fw.accel_bias_thermal == pytest.approx(wide.accel.bias_tempco * wide.warmup_k, rel=1e-12)
 
 
 def test_configuration_choices_are_the_presets():

@@ -13,8 +13,9 @@ from tools.sim.harness import run_firmware, sim_frames
 def test_consumer_calm_sea_ends_with_an_honest_sigma():
     before, after = run_consistency_job(("ship-consumer-calm", "consumer", 1, 60.0, 20.0,
                                          ("v1.0", "default"), "widened"))
-    # the failure: pitch error far outside the reported 3 sigma while flagged valid
-    assert before.axes[1].inside_3sigma < 0.5 and before.axes[1].longest_bad_s > 10.0
+    # the failure: pitch error far outside the reported 3 sigma while flagged valid (the v1.0
+    # configuration's preset now allows the warm-up drift, which softens but does not fix it)
+    assert before.axes[1].inside_3sigma < 0.7 and before.axes[1].longest_bad_s > 10.0
     for a in after.axes:
         assert a.inside_3sigma >= 0.99
         assert a.longest_bad_s <= 1.0
