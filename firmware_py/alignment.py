@@ -69,7 +69,7 @@ from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # no
                                AlignmentConfig)
 from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
 from .error_model import ErrorModel, ModelParams, StateLayout
-from .imu_model import IMU_GRADES, IMU_PRESETS, ImuNoise  # noqa: F401 (re-exported)
+from .imu_model import IMU_GRADES, IMU_PRESETS, WARMUP_TAU_S, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
 from .sensor_errors import SensorErrors, compensate
 from .stern_history import RATE_AVG, SternHistory
@@ -94,14 +94,16 @@ class TransferAlignment:
         # tau is therefore at least bias_model_tau_s, with sigma scaled so the driving noise
         # 2 sigma^2 / tau (the short-term random-walk rate) stays the IMU's.
         # The accelerometer's warm-up drift (tempco x temperature rise, an exponential approach with
-        # about the bias tau) joins the instability in that rate: its change over a run is what
-        # the Markov sigma must allow, or calm water turns the drift into tilt (consistency.md).
+        # the enclosure's thermal tau) adds its own rate 2 sigma^2 / tau to the instability's: the
+        # change over a run is what the Markov sigma must allow, or calm water turns the drift
+        # into tilt (consistency.md, phase 4).
         tg = max(imu.gyro_tau, cfg.bias_model_tau_s)
         ta = max(imu.accel_tau, cfg.bias_model_tau_s)
-        accel_drift = math.hypot(imu.accel_bias_instability, imu.accel_bias_thermal)
+        accel_rate = (imu.accel_bias_instability ** 2 / imu.accel_tau
+                      + imu.accel_bias_thermal ** 2 / WARMUP_TAU_S)
         self.model = ErrorModel(self.layout, ModelParams(
             imu.gyro_arw, imu.accel_vrw, imu.gyro_bias_instability * math.sqrt(tg / imu.gyro_tau),
-            tg, accel_drift * math.sqrt(ta / imu.accel_tau), ta,
+            tg, math.sqrt(ta * accel_rate), ta,
             cfg.flexure_sigma, cfg.flexure_beta))
         self._H = np.zeros((meas.N_MEAS, self.layout.n))
         self._period_us = int(round(cfg.update_period_s * 1e6))

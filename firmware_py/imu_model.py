@@ -20,6 +20,9 @@ MG_K = 9.80665e-3                         # milli-g per kelvin -> m/s^2/K
 # K. An assumption of the same order as the simulator's widened model (tools/sim/sensors.py
 # WidenedGrade.warmup_k); it turns a datasheet tempco into the bias change a run can see.
 WARMUP_RISE_K = 8.0
+# Its time constant, s: a property of the enclosure's thermal mass, not of the sensor grade (the
+# same order as the simulator's WidenedGrade.warmup_tau_s).
+WARMUP_TAU_S = 300.0
 
 
 @dataclass(frozen=True)

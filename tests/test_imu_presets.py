@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from firmware_py.config import AlignmentSection
-from firmware_py.imu_model import DEFAULT_IMU_GRADE, IMU_GRADE_CHOICES, IMU_GRADES, imu_preset
+from firmware_py.imu_model import (DEFAULT_IMU_GRADE, IMU_GRADE_CHOICES, IMU_GRADES, WARMUP_TAU_S,
+                                   imu_preset)
 from tools.sim.sensors import IMU_GRADES as SIM_GRADES
 from tools.sim.sensors import WIDENED_GRADES
 
@@ -46,6 +47,7 @@ def test_warmup_drift_matches_the_widened_model(grade):
     # temperature rise: the simulated drift the "Known gap" of docs/consistency.md traced
     fw, wide = imu_preset(grade), WIDENED_GRADES[grade]
     assert fw.accel_bias_thermal == pytest.approx(wide.accel.bias_tempco * wide.warmup_k, rel=1e-12)
+    assert WARMUP_TAU_S == pytest.approx(wide.warmup_tau_s, rel=1e-12)
 
 
 def test_configuration_choices_are_the_presets():
