@@ -162,6 +162,7 @@ class ErrorModel:
         self.Qc = np.diag(qc)
         self._qc_diag = qc          # Qc is diagonal: F Qc is a column scaling, no matrix product
         self._eye = np.eye(n)
+        self._work = tuple(np.empty((n, n)) for _ in range(4))     # discretize's temporaries
         self._flex_cache: tuple[float, np.ndarray, np.ndarray] | None = None   # (dt, Phi, Qd) blocks
         # the flexure block is decoupled in F and is the fastest mode: its (Phi, Qd) blocks are
         # set to their exact closed forms (see _flex_block)
@@ -206,17 +207,24 @@ class ErrorModel:
 
     def discretize(self, F: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi, Qd) by the second-order series described in the module docstring."""
-        Ft = F * dt
+        # the temporaries go to buffers kept between steps (out=): the same operations in the
+        # same order, on memory this step touched last time rather than fresh allocations
+        w0, w1, w2, w3 = self._work
+        Ft = np.multiply(F, dt, out=w0)
         phi = Ft @ Ft
         phi *= 0.5
         phi += Ft
         phi += self._eye
-        a = F * self._qc_diag                # F Qc (Qc diagonal)
-        fa = F @ a                           # F^2 Qc
-        b = a @ F.T                          # F Qc F^T
-        qd = (a + a.T) * (0.5 * dt * dt)
-        qd += (fa + fa.T + 2.0 * b) * (dt ** 3 / 6.0)
-        qd += self.Qc * dt
+        a = np.multiply(F, self._qc_diag, out=w1)      # F Qc (Qc diagonal)
+        fa = np.matmul(F, a, out=w2)                   # F^2 Qc
+        b = np.matmul(a, F.T, out=w3)                  # F Qc F^T
+        qd = np.add(a, a.T)
+        qd *= 0.5 * dt * dt
+        s = np.add(fa, fa.T, out=w0)                   # fa + fa.T + 2 b, left to right
+        s += np.multiply(b, 2.0, out=w3)
+        s *= dt ** 3 / 6.0
+        qd += s
+        qd += np.multiply(self.Qc, dt, out=w1)
         if self._flex_ix is not None:
             fc = self._flex_cache
             if fc is None or fc[0] != dt:    # the filter step is nearly always the same dt
