@@ -96,24 +96,76 @@ def chi2_ppf(p: float, k: int) -> float:
             hi = mid
 
 
+def _nis3(a, b, c, d, f, g, h, i, j, x, y, z) -> float:
+    """e^T S^-1 e of a 3x3 S (rows (a, b, c), (d, f, g), (h, i, j)) and e = (x, y, z) by the
+    adjugate in floats (~10x cheaper than a LAPACK solve per call); an exactly singular S gives
+    NaN, as the LinAlgError branch of :func:`_nis` does."""
+    c0, c1, c2 = f * j - g * i, g * h - d * j, d * i - f * h
+    det = a * c0 + b * c1 + c * c2
+    if det == 0.0:
+        return float("nan")
+    u0 = c0 * x + (c * i - b * j) * y + (b * g - c * f) * z
+    u1 = c1 * x + (a * j - c * h) * y + (c * d - a * g) * z
+    u2 = c2 * x + (b * h - a * i) * y + (a * f - b * d) * z
+    return (x * u0 + y * u1 + z * u2) / det
+
+
 def _nis(e: np.ndarray, s: np.ndarray) -> float:
-    if s.shape == (3, 3):
-        # the measurement groups are 3x3: the adjugate in floats is ~10x cheaper than a LAPACK
-        # solve per call; an exactly singular S gives NaN, as the LinAlgError branch does
+    if s.shape == (3, 3):      # the measurement groups are 3x3
         (a, b, c), (d, f, g), (h, i, j) = s.tolist()
-        x, y, z = e.tolist()
-        c0, c1, c2 = f * j - g * i, g * h - d * j, d * i - f * h
-        det = a * c0 + b * c1 + c * c2
-        if det == 0.0:
-            return float("nan")
-        u0 = c0 * x + (c * i - b * j) * y + (b * g - c * f) * z
-        u1 = c1 * x + (a * j - c * h) * y + (c * d - a * g) * z
-        u2 = c2 * x + (b * h - a * i) * y + (a * f - b * d) * z
-        return (x * u0 + y * u1 + z * u2) / det
+        return _nis3(a, b, c, d, f, g, h, i, j, *e.tolist())
     try:
         return float(e @ np.linalg.solve(s, e))
     except np.linalg.LinAlgError:
         return float("nan")
+
+
+def _nis_groups(e: list, s: list) -> tuple[float, float]:
+    """NIS of the velocity and attitude groups (:data:`GROUPS`) of a 6-row measurement from
+    ``e.tolist()`` and ``S.tolist()`` (one conversion each instead of one per group)."""
+    s0, s1, s2, s3, s4, s5 = s
+    return (_nis3(s0[0], s0[1], s0[2], s1[0], s1[1], s1[2], s2[0], s2[1], s2[2], e[0], e[1], e[2]),
+            _nis3(s3[3], s3[4], s3[5], s4[3], s4[4], s4[5], s5[3], s5[4], s5[5], e[3], e[4], e[5]))
+
+
+def _group_nis(e: np.ndarray, S: np.ndarray) -> tuple[float, float]:
+    """NIS per measurement group (:data:`GROUPS`)."""
+    if e.size == 6:
+        return _nis_groups(e.tolist(), S.tolist())
+    return tuple(_nis(e[g], S[g, g]) for g in GROUPS)
+
+
+# np.linalg.solve / cholesky are these gufuncs inside an errstate that turns LAPACK's failure
+# into LinAlgError; called directly here (same kernels, same results) because the public
+# wrappers' argument checks cost as much as the 6x6 work itself, once per filter step
+try:
+    from numpy.linalg import _umath_linalg
+except ImportError:         # a NumPy without the module: the public functions
+    _umath_linalg = None
+
+
+def _singular(err, flag):
+    raise np.linalg.LinAlgError("Singular matrix")
+
+
+def _not_pd(err, flag):
+    raise np.linalg.LinAlgError("Matrix is not positive definite")
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(a, b)`` for float64 matrices (b 2-D)."""
+    if _umath_linalg is None:
+        return np.linalg.solve(a, b)
+    with np.errstate(call=_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.solve(a, b, signature="dd->d")
+
+
+def _cholesky(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.cholesky(a)`` for a float64 matrix."""
+    if _umath_linalg is None:
+        return np.linalg.cholesky(a)
+    with np.errstate(call=_not_pd, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.cholesky_lo(a, signature="d->d")
 
 
 class KalmanFilter:
@@ -136,16 +188,17 @@ class KalmanFilter:
         P = self.P
         PHt = P @ H.T
         S = H @ PHt + R
-        K = np.linalg.solve(S, PHt.T).T
+        K = _solve(S, PHt.T).T
         self.x = self.x + K @ e
         A = self._eye - K @ H
-        P = A @ P @ A.T + K @ R @ K.T
+        P = A @ P @ A.T
+        P += K @ R @ K.T
         self.P = 0.5 * (P + P.T)
 
     def update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> UpdateInfo:
         e = z - H @ self.x
         S = H @ self.P @ H.T + R
-        nis = tuple(_nis(e[g], S[g, g]) for g in GROUPS)
+        nis = _group_nis(e, S)
         self._joseph(H, R, e)
         self.k += 1
         return UpdateInfo(e, nis, (True, True), np.ones(z.size))
@@ -231,17 +284,13 @@ class RobustSageHusa(KalmanFilter):
         HPH = H @ self.P @ H.T
         r_mat = np.diag(r_use)
         S = HPH + r_mat
-        nis = tuple(_nis(e[g], S[g, g]) for g in GROUPS)
+        el, sl = e.tolist(), S.tolist()
+        nis = _nis_groups(el, sl) if len(el) == 6 else _group_nis(e, S)
         accepted = tuple(bool(v <= gt) for v, gt in zip(nis, self.gate))  # NaN -> rejected
         # ---- R adaptation (uses every innovation: they are the evidence about R)
         d = (1.0 - self.b) / (1.0 - self.b ** (self.k + 1 + self.prior_count))
-        s_diag = S.diagonal()
-        hph = HPH.diagonal()
-        e2 = np.minimum(e * e, self.clip * s_diag)
-        est = (1.0 - d) * r_use + d * (e2 - hph)
-        ok = est > 0.0                      # a negative variance estimate is never used
-        new_ratio = np.where(ok, est / r0, self.ratio)
-        self.ratio = np.clip(new_ratio, self.r_floor, self.r_ceiling)
+        self.ratio = np.array(_adapt_ratio(el, sl, HPH.diagonal().tolist(), r_use.tolist(), r0.tolist(),
+                                           self.ratio.tolist(), d, self.clip, self.r_floor, self.r_ceiling))
         # ---- gated Joseph update with the rows accepted
         if all(accepted):           # the usual case (GROUPS cover z): no index lists, no fancy indexing copies
             self._joseph(H, r_mat, e)
@@ -253,6 +302,29 @@ class RobustSageHusa(KalmanFilter):
                 self._joseph(H[idx], np.diag(r_use[idx]), e[idx])
         self.k += 1
         return UpdateInfo(e, nis, accepted, self.ratio.copy())
+
+
+def _adapt_ratio(e, s, hph, r_use, r0, ratio, d, clip, r_floor, r_ceiling) -> list[float]:
+    """The robust filter's new R ratios per channel: the element-wise array expressions
+
+        e2 = minimum(e * e, clip * diag(S));  est = (1 - d) r_use + d (e2 - hph)
+        ratio = clip(where(est > 0, est / r0, ratio), r_floor, r_ceiling)
+
+    in floats on six channels, with NumPy's results for NaN (minimum and clip propagate it,
+    ``where`` keeps the old ratio) and for a zero r0 (a signed infinity, no exception)."""
+    out = []
+    for i in range(len(e)):
+        ee = e[i] * e[i]
+        cs = clip * s[i][i]
+        e2 = ee if (ee <= cs or ee != ee) else cs          # np.minimum: NaN if either is
+        est = (1.0 - d) * r_use[i] + d * (e2 - hph[i])
+        if est > 0.0:                       # a negative variance estimate is never used
+            q = r0[i]
+            v = est / q if q else math.copysign(math.inf, q)
+        else:
+            v = ratio[i]
+        out.append(r_floor if v < r_floor else (r_ceiling if v > r_ceiling else v))
+    return out
 
 
 def make_filter(name: str, x0, P0, **kw):
@@ -269,7 +341,7 @@ def is_positive_definite(P: np.ndarray) -> bool:
     if not np.isfinite(P).all():
         return False
     try:
-        np.linalg.cholesky(P)
+        _cholesky(P)
         return True
     except np.linalg.LinAlgError:
         return False

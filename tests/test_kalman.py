@@ -103,3 +103,61 @@ def test_joseph_form_keeps_P_symmetric_positive_definite_with_tiny_R():
 def test_unknown_filter_name():
     with pytest.raises(ValueError, match="unknown filter"):
         kalman.make_filter("ukf", np.zeros(N), np.eye(N))
+
+
+def _ratio_reference(e, S, HPH, r_use, r0, ratio, d, clip, lo, hi):
+    """The robust filter's R adaptation as array expressions (what kalman._adapt_ratio mirrors)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e2 = np.minimum(e * e, clip * S.diagonal())
+        est = (1.0 - d) * r_use + d * (e2 - HPH.diagonal())
+        return np.clip(np.where(est > 0.0, est / r0, ratio), lo, hi)
+
+
+def test_float_ratio_adaptation_is_bit_identical_to_the_array_expressions():
+    rng = np.random.default_rng(11)
+    cases = []
+    for _ in range(300):
+        e = rng.normal(0, rng.choice([1e-3, 1.0, 30.0]), N)
+        A = rng.normal(0, 1, (N, N))
+        HPH = A @ A.T * rng.choice([1e-6, 1e-2, 1.0])
+        r0 = rng.uniform(1e-6, 1e-1, N)
+        ratio = rng.uniform(0.05, 150.0, N)
+        cases.append((e, HPH, r0, ratio))
+    e, HPH, r0, ratio = cases[0]
+    # the edges: NaN innovation / S entry, a zero and a negative-zero nominal R (inf, no exception)
+    e_nan = e.copy(); e_nan[1] = np.nan
+    H_nan = HPH.copy(); H_nan[4, 4] = np.nan
+    r0_zero = r0.copy(); r0_zero[2] = 0.0; r0_zero[3] = -0.0
+    cases += [(e_nan, HPH, r0, ratio), (e, H_nan, r0, ratio), (e, HPH, r0_zero, ratio)]
+    for e, HPH, r0, ratio in cases:
+        r_use = r0 * ratio
+        S = HPH + np.diag(r_use)
+        for d in (1.0, 0.3, 0.02):
+            got = kalman._adapt_ratio(e.tolist(), S.tolist(), HPH.diagonal().tolist(), r_use.tolist(),
+                                      r0.tolist(), ratio.tolist(), d, 16.0, 0.1, 100.0)
+            want = _ratio_reference(e, S, HPH, r_use, r0, ratio, d, 16.0, 0.1, 100.0)
+            np.testing.assert_array_equal(np.array(got), want)      # NaN == NaN here
+            assert np.array(got).tobytes() == want.tobytes()        # bit for bit, signs of zero too
+
+
+def test_group_nis_matches_the_per_group_solve():
+    rng = np.random.default_rng(5)
+    for _ in range(100):
+        A = rng.normal(0, 1, (N, N))
+        S = A @ A.T + np.eye(N) * 0.1
+        e = rng.normal(0, 1, N)
+        got = kalman._group_nis(e, S)
+        want = [float(e[g] @ np.linalg.solve(S[g, g], e[g])) for g in kalman.GROUPS]
+        assert got == pytest.approx(want, rel=1e-9)
+        assert got == tuple(kalman._nis(e[g], S[g, g]) for g in kalman.GROUPS)
+
+
+def test_direct_lapack_calls_fail_as_numpy_does():
+    with pytest.raises(np.linalg.LinAlgError):
+        kalman._solve(np.zeros((3, 3)), np.ones((3, 2)))
+    assert not kalman.is_positive_definite(np.diag([1.0, -1.0, 2.0]))
+    assert kalman.is_positive_definite(np.eye(4) * 2.0)
+    a = np.array([[4.0, 1.0], [1.0, 3.0]])
+    b = np.array([[1.0, 2.0, 3.0], [0.5, -1.0, 0.0]])
+    assert kalman._solve(a, b).tobytes() == np.linalg.solve(a, b).tobytes()
+    assert kalman._cholesky(a).tobytes() == np.linalg.cholesky(a).tobytes()
