@@ -99,6 +99,9 @@ class TransferAlignment:
             tg, imu.accel_bias_instability * math.sqrt(ta / imu.accel_tau), ta,
             cfg.flexure_sigma, cfg.flexure_beta))
         self._H = np.zeros((meas.N_MEAS, self.layout.n))
+        # the states _feedback zeroes: dv, phi and every block that feeds a parameter
+        self._fed = np.r_[self.layout.dv, self.layout.phi,
+                          [i for b, s in self.layout.blocks if b.feed is not None for i in range(s.start, s.stop)]]
         self._period_us = int(round(cfg.update_period_s * 1e6))
         self._offer_tol_us = (None if cfg.master_period_s is None
                               else int(round(cfg.master_period_s * 1e6)) // 2)
@@ -474,23 +477,21 @@ class TransferAlignment:
         L, nav = self.layout, self.nav
         # dv and phi correct the strapdown solution, and the history entries at or after the
         # comparison instant, so the next interpolation sees a consistent solution
-        dv = x[L.dv]
-        ph = x[L.phi]
-        qc = rv2q(float(ph[0]), float(ph[1]), float(ph[2]))
-        dvx, dvy, dvz = float(dv[0]), float(dv[1]), float(dv[2])
+        xl = x.tolist()             # floats once (the feeds take float(...) of each element)
+        dvx, dvy, dvz = xl[L.dv]
+        ph = L.phi.start
+        qc = rv2q(xl[ph], xl[ph + 1], xl[ph + 2])
         nav.q = qnormalize(qmul(qc, nav.q))
         v = nav.v
         nav.v = (v[0] - dvx, v[1] - dvy, v[2] - dvz)
         self.hist.correct(qc, dvx, dvy, dvz, t_eval)
-        x[L.dv] = 0.0
-        x[L.phi] = 0.0
         # the parameter blocks go into the SensorErrors value (flexure stays in the filter)
         e = self.errors
         upd = {}
         for b, s in L.blocks:
             if b.feed is not None:
-                upd[b.param] = b.feed(getattr(e, b.param), x[s])
-                x[s] = 0.0
+                upd[b.param] = b.feed(getattr(e, b.param), xl[s])
+        x[self._fed] = 0.0           # dv, phi and the parameter blocks: zeroed, fed back
         self.errors = replace(e, **upd)
 
     # ------------------------------------------------------------------ diagnostics

@@ -21,21 +21,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
 
 from .quat import qmul, qnormalize, rv2q
 
 
-def add_vector(value: tuple, dx: np.ndarray) -> tuple:
+def add_vector(value: tuple, dx) -> tuple:
     """Additive feedback of a vector parameter."""
     return tuple(a + float(b) for a, b in zip(value, dx))
 
 
-def add_scalar(value: float, dx: np.ndarray) -> float:
+def add_scalar(value: float, dx) -> float:
     return value + float(dx[0])
 
 
-def rotate_right(q: tuple, dx: np.ndarray) -> tuple:
+def rotate_right(q: tuple, dx) -> tuple:
     """C_true = C_hat (I + [mu x]): the small rotation multiplies on the right."""
     return qnormalize(qmul(q, rv2q(float(dx[0]), float(dx[1]), float(dx[2]))))
 
@@ -48,7 +47,7 @@ class Block:
     variance: Callable[[Any], list]             # cfg -> initial variances (diagonal of P0 block)
     bound: Callable[[Any], float] | None        # cfg -> largest plausible |correction| in one step
     param: str | None = None                    # SensorErrors field the estimate feeds into
-    feed: Callable[[Any, np.ndarray], Any] | None = None   # (value, dx) -> corrected value
+    feed: Callable[[Any, list], Any] | None = None   # (value, the block's floats) -> corrected value
 
 
 def _imu(cfg):
