@@ -304,6 +304,9 @@ def log_reader_for(strict: bool) -> SkippedLines | None:
     return None if strict else SkippedLines()
 
 
+_ID_HEX = [f"{i:03X}#" for i in range(CAN_SFF_MASK + 1)]     # standard id -> "ID#" (writer hot path)
+
+
 class LogWriter:
     """Write frames as candump -L lines.
 
@@ -335,6 +338,7 @@ class LogWriter:
         self.lines_written = 0
         self._unflushed = 0
         self._closed = False
+        self._prefix_t, self._prefix_chan, self._prefix = -1, None, ""
 
     def write(
         self,
@@ -354,8 +358,12 @@ class LogWriter:
                 and len(data) <= MAX_CLASSIC_DLC and not self._closed):
             # hot path (every firmware output in a replay): a plain standard data frame, the
             # same text format_line gives, without building a LogFrame
-            sec, us = divmod(t_us, US_PER_S)
-            self._fh.write(f"({sec}.{us:06d}) {self.channel} {can_id:03X}#{data.hex().upper()}\n")
+            # the frames of one output set share their time: "(sec.us) chan " formatted once each
+            if t_us != self._prefix_t or self.channel is not self._prefix_chan:
+                sec, us = divmod(t_us, US_PER_S)
+                self._prefix = f"({sec}.{us:06d}) {self.channel} "
+                self._prefix_t, self._prefix_chan = t_us, self.channel
+            self._fh.write(self._prefix + _ID_HEX[can_id] + data.hex().upper() + "\n")
             self.lines_written += 1
             self._unflushed += 1
             if self.flush_every and self._unflushed >= self.flush_every:
