@@ -18,6 +18,7 @@ field if it feeds back; its F terms and H columns.
 """
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -25,17 +26,17 @@ from .quat import qmul, qnormalize, rv2q
 
 
 def add_vector(value: tuple, dx) -> tuple:
-    """Additive feedback of a vector parameter."""
-    return tuple(a + float(b) for a, b in zip(value, dx))
+    """Additive feedback of a vector parameter (``dx``: floats)."""
+    return tuple(map(operator.add, value, dx))
 
 
 def add_scalar(value: float, dx) -> float:
-    return value + float(dx[0])
+    return value + dx[0]
 
 
 def rotate_right(q: tuple, dx) -> tuple:
     """C_true = C_hat (I + [mu x]): the small rotation multiplies on the right."""
-    return qnormalize(qmul(q, rv2q(float(dx[0]), float(dx[1]), float(dx[2]))))
+    return qnormalize(qmul(q, rv2q(dx[0], dx[1], dx[2])))
 
 
 @dataclass(frozen=True)
