@@ -140,7 +140,10 @@ def _group_nis(e: np.ndarray, S: np.ndarray) -> tuple[float, float]:
 # wrappers' argument checks cost as much as the 6x6 work itself, once per filter step
 try:
     from numpy.linalg import _umath_linalg
-except ImportError:         # a NumPy without the module: the public functions
+    with np.errstate(invalid="ignore"):     # a NumPy whose gufuncs differ: the public functions
+        _umath_linalg.solve(np.eye(2), np.ones((2, 1)), signature="dd->d")
+        _umath_linalg.cholesky_lo(np.eye(2), signature="d->d")
+except Exception:           # noqa: BLE001 - ImportError, TypeError, ...: any doubt, the public API
     _umath_linalg = None
 
 
