@@ -11,6 +11,12 @@ includes the numpy work the filter does.
 The x-real-time figure comes from separate runs without the profiler (median of ``--repeats``);
 the profiled run only gives the shares (cProfile inflates per-call overhead, so shares of
 many-small-call stages such as candump parsing are somewhat overstated).
+
+``--pieces``: CPU time per call of the main pieces (:data:`PIECES`, or ``--piece
+module:Class.method``, repeatable) in situ: one more in-memory replay (frames read first, outputs
+dropped) with each method wrapped by a thread-CPU clock. Why: cProfile's shares hide that the
+filter step costs 2-3x more in a replay than in a loop of its own (its matrices are cold in the
+cache there); a wrapper adds ~0.5 us per call, so read rows of many cheap calls as upper bounds.
 """
 from __future__ import annotations
 
@@ -40,6 +46,12 @@ _MODULE_STAGE = {
     os.path.join("firmware_py", "error_model.py"): "kalman/error_model",
 }
 _MAX_DEPTH = 30
+# the pieces --pieces times by default (module:Class.method), largest first in a 600 s replay
+PIECES = ("firmware_py.alignment:TransferAlignment._step", "firmware_py.loop:Firmware._emit_output",
+          "firmware_py.loop:Firmware._on_tick", "firmware_py.codec:Codec.decode",
+          "firmware_py.alignment:TransferAlignment.on_imu", "firmware_py.judgement:EstimateJudge.judgement",
+          "firmware_py.inbound:ReplayGuard.admit", "firmware_py.inbound:ReplayGuard.accepted",
+          "firmware_py.kalman:RobustSageHusa.update", "firmware_py.error_model:ErrorModel.discretize")
 
 
 def stage_of(filename: str) -> str | None:
@@ -98,6 +110,51 @@ def log_span_s(path: str) -> float:
     return 0.0 if first is None else (last - first) / 1e6
 
 
+def piece_times(log: str, cfg, pieces=PIECES) -> list[tuple[str, int, float]]:
+    """(piece, calls, CPU s) of an in-memory replay of ``log`` with each piece's method wrapped
+    by ``time.thread_time``; the classes are restored afterwards."""
+    import importlib
+    import time
+
+    from drivers import codec_cache
+    from drivers.candump_fast import iter_columns
+    from drivers.firmware_host import replay_columns
+    from firmware_py.codec import Codec
+    from firmware_py.loop import Firmware
+
+    chunks = list(iter_columns(log))
+    acc = {p: [0, 0.0] for p in pieces}
+    saved = []
+    clock = time.thread_time
+
+    def wrapped(f, slot):
+        def w(*a, **k):
+            t = clock()
+            try:
+                return f(*a, **k)
+            finally:
+                slot[0] += 1
+                slot[1] += clock() - t
+        return w
+
+    try:
+        for p in pieces:
+            mod, _, qual = p.partition(":")
+            cls_name, _, meth = qual.rpartition(".")
+            cls = getattr(importlib.import_module(mod), cls_name)
+            f = cls.__dict__.get(meth)
+            if f is None:
+                raise AttributeError(f"{p}: {cls_name} defines no {meth}")
+            saved.append((cls, meth, f))
+            setattr(cls, meth, wrapped(f, acc[p]))
+        fw = Firmware(cfg, Codec(codec_cache.summary_for(None), cfg.ids or None))
+        replay_columns(fw, chunks, int(round(1e6 / cfg.rates.loop_hz)), lambda t, c, d: None)
+    finally:
+        for cls, meth, f in reversed(saved):
+            setattr(cls, meth, f)
+    return [(p, n, s) for p, (n, s) in acc.items()]
+
+
 def run_once(log: str, out: str, cfg) -> float:
     from tools.replay import replay_file
     return replay_file(log, out, cfg, progress=False)["wall_s"]
@@ -110,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="unprofiled runs for the x-real-time median")
     ap.add_argument("--config", help="firmware TOML configuration")
     ap.add_argument("--top", type=int, default=15, help="also list the K functions with most own time")
+    ap.add_argument("--pieces", action="store_true", help="also the CPU time per call of the main pieces in situ")
+    ap.add_argument("--piece", action="append", default=[], metavar="MODULE:CLASS.METHOD",
+                    help="a piece for --pieces (repeatable; default: the built-in list)")
     args = ap.parse_args(argv)
 
     from tools.configtool import load
@@ -142,6 +202,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.top:
         print(f"\ntop {args.top} functions by own time (profiled):")
         stats.sort_stats("tottime").print_stats(args.top)
+    if args.pieces or args.piece:
+        try:
+            rows = piece_times(args.log, cfg, tuple(args.piece) or PIECES)
+        except (ImportError, AttributeError, ValueError) as exc:
+            raise SystemExit(f"--piece: {exc}")
+        print("\nCPU time per call in situ (thread-CPU wrappers; nested pieces overlap):")
+        print(f"{'piece':<52s} {'calls':>9s} {'us/call':>9s} {'s':>7s}")
+        for p, n, sec in sorted(rows, key=lambda r: -r[2]):
+            print(f"{p:<52s} {n:9d} {1e6 * sec / max(n, 1):9.2f} {sec:7.3f}")
     return 0
 
 
