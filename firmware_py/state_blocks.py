@@ -19,6 +19,7 @@ field if it feeds back; its F terms and H columns.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
@@ -27,18 +28,18 @@ import numpy as np
 from .quat import qmul, qnormalize, rv2q
 
 
-def add_vector(value: tuple, dx: np.ndarray) -> tuple:
-    """Additive feedback of a vector parameter."""
-    return tuple(a + float(b) for a, b in zip(value, dx))
+def add_vector(value: tuple, dx) -> tuple:
+    """Additive feedback of a vector parameter (``dx``: floats)."""
+    return tuple(map(operator.add, value, dx))
 
 
-def add_scalar(value: float, dx: np.ndarray) -> float:
-    return value + float(dx[0])
+def add_scalar(value: float, dx) -> float:
+    return value + dx[0]
 
 
-def rotate_right(q: tuple, dx: np.ndarray) -> tuple:
+def rotate_right(q: tuple, dx) -> tuple:
     """C_true = C_hat (I + [mu x]): the small rotation multiplies on the right."""
-    return qnormalize(qmul(q, rv2q(float(dx[0]), float(dx[1]), float(dx[2]))))
+    return qnormalize(qmul(q, rv2q(dx[0], dx[1], dx[2])))
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class Block:
     variance: Callable[[Any], list]             # cfg -> initial variances (diagonal of P0 block)
     bound: Callable[[Any], float] | None        # cfg -> largest plausible |correction| in one step
     param: str | None = None                    # SensorErrors field the estimate feeds into
-    feed: Callable[[Any, np.ndarray], Any] | None = None   # (value, dx) -> corrected value
+    feed: Callable[[Any, list], Any] | None = None   # (value, the block's floats) -> corrected value
 
 
 def _imu(cfg):
