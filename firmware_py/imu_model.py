@@ -43,7 +43,7 @@ class ImuNoise:
     # 1-sigma change of the accelerometer bias while the unit warms up (tempco x WARMUP_RISE_K),
     # m/s^2. The in-run instability alone (13 ug on an ADIS16470) cannot follow a 0.2 mg warm-up
     # ramp; in calm water the filter then puts the drift into the tilt while its sigma shrinks
-    # (docs/consistency.md, "Known gap"). The filter's bias Markov sigma covers both.
+    # (docs/consistency.md, phase 4). The filter's bias Markov sigma covers both.
     accel_bias_thermal: float = 0.0
 
     def __post_init__(self):

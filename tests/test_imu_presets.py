@@ -44,7 +44,7 @@ def test_firmware_preset_matches_simulated_grade(grade):
 @pytest.mark.parametrize("grade", IMU_GRADES)
 def test_warmup_drift_matches_the_widened_model(grade):
     # the bias change the filter allows for warming up is the widened model's tempco times its
-    # temperature rise: the simulated drift the "Known gap" of docs/consistency.md traced
+    # temperature rise: the simulated drift phase 4 of docs/consistency.md traced
     fw, wide = imu_preset(grade), WIDENED_GRADES[grade]
     assert fw.accel_bias_thermal == pytest.approx(wide.accel.bias_tempco * wide.warmup_k, rel=1e-12)
     assert WARMUP_TAU_S == pytest.approx(wide.warmup_tau_s, rel=1e-12)

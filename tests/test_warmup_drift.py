@@ -1,4 +1,4 @@
-"""The accelerometer's warm-up drift (docs/consistency.md, "Known gap"): in a calm harbour the
+"""The accelerometer's warm-up drift (docs/consistency.md, phase 4): in a calm harbour the
 tilt cannot separate an accelerometer bias that drifts as the unit warms up; a bias model that
 allows only the in-run instability lets the drift into the roll while the sigma shrinks, so the
 output stays valid far beyond its 3 sigma. The default model allows the drift and stays honest.
