@@ -434,6 +434,13 @@ CONFIGS: dict[str, dict] = {DEFAULT: {}, **{f"preset:{p}": {"imu_grade": p} for 
                             # the configuration before issue 13 (v1.0 rules, ADIS16470 preset)
                             "v1.0": {"imu_grade": "adis16470", "integrity_monitor": False}}
 AXES = ("roll", "pitch", "heading")
+# the targets of issue 13, and what makes a preset a fair "best" to compare the default with: a
+# preset that claims valid beyond 3 sigma for seconds, or whose honest sigma clears the validity
+# flag (preset:adis16465 on consumer data: valid 0.7 %, its RMS over the first moments only), is
+# not a configuration an integrator could use, so its lower RMS is no target
+TARGET_IN_3SIGMA = 0.99
+TARGET_BAD_S = 1.0
+USABLE_VALID = 0.9
 
 
 @dataclass
@@ -583,13 +590,15 @@ def consistency_table(spec: ConsistencySpec, results: list[ConsistencyResult]) -
     rows = []
     for s in spec.scenarios:
         for g in spec.grades:
-            best = {}
+            best, usable = {}, set()
             for c in spec.configs:
                 rs = groups.get((s, g, c), [])
                 if rs:
                     best[c] = [float(np.nanmedian([r.axes[i].rms_deg for r in rs])) for i in range(3)]
-            preset_best = [min((v[i] for k, v in best.items() if k.startswith("preset:")), default=math.nan)
-                           for i in range(3)]
+                    if usable_preset(rs):
+                        usable.add(c)
+            preset_best = [min((v[i] for k, v in best.items() if k.startswith("preset:") and k in usable),
+                               default=math.nan) for i in range(3)]
             for c in spec.configs:
                 rs = groups.get((s, g, c), [])
                 if not rs:
@@ -610,6 +619,14 @@ def consistency_table(spec: ConsistencySpec, results: list[ConsistencyResult]) -
     return rows
 
 
+def usable_preset(rs: list[ConsistencyResult]) -> bool:
+    """Does a configuration meet the honesty targets in a cell (pooled share inside 3 sigma, the
+    longest stretch claimed valid beyond it) while keeping its outputs valid (median share)?"""
+    return (float(np.median([r.valid_frac for r in rs])) >= USABLE_VALID
+            and all(float(np.nanmean([r.axes[i].inside_3sigma for r in rs])) >= TARGET_IN_3SIGMA
+                    and max(r.axes[i].longest_bad_s for r in rs) <= TARGET_BAD_S for i in range(3)))
+
+
 def _pct(x: float) -> str:
     return "–" if not math.isfinite(x) else f"{100 * x:.1f}"
 
@@ -628,7 +645,8 @@ def consistency_markdown(spec: ConsistencySpec, rows: list[dict], wall_s: float,
          "target ≥ 99 %), worst seed in brackets; NEES = mean (e/σ)² per axis (1 = consistent; median "
          "over seeds) and over 3 axes (3 = consistent); bad = longest time (s) an output was flagged "
          "valid or ALIGNED while its error exceeded 3σ (worst seed; target ≤ 1 s); vs best = RMS / the "
-         "best preset's RMS (target ≤ 1.10 for `default`).\n",
+         "best usable preset's RMS (target ≤ 1.10 for `default`; usable = meets the 3σ and 1 s targets "
+         "in the cell with ≥ 90 % of its outputs valid).\n",
          "| scenario | grade | config | RMS r/p/h (deg) | in 3σ % r/p/h [worst] | NEES r/p/h | NEES 3-axis | "
          "bad s r/p/h | vs best r/p/h | valid % | ALIGNED % |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]

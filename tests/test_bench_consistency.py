@@ -58,3 +58,21 @@ def test_one_job_scores_every_configuration_on_the_same_run():
     assert all(b.nees < a.nees for a, b in zip(rs[0].axes, rs[1].axes))
     assert rs[1].axes != rs[2].axes
     assert all(math.isfinite(a.rms_deg) for a in rs[0].axes)
+
+
+def test_vs_best_compares_with_usable_presets_only():
+    from bench.accuracy import AxisConsistency, ConsistencyResult, ConsistencySpec, consistency_table
+
+    def res(config, rms, inside=1.0, bad=0.0, valid=1.0):
+        return ConsistencyResult("ship-ss5", "adis16470", 1, config,
+                                 [AxisConsistency(rms, inside, 1.0, bad)] * 3, 3.0, valid, 0.0)
+    spec = ConsistencySpec(scenarios=("ship-ss5",), grades=("adis16470",), seeds=(1,),
+                           configs=("default", "preset:adis16465", "preset:adis16470", "preset:consumer"))
+    results = [res("default", 0.05), res("preset:adis16470", 0.05),
+               res("preset:adis16465", 0.01, inside=0.9, bad=40.0),    # lower RMS, dishonest
+               res("preset:consumer", 0.02, valid=0.01)]               # lower RMS, never valid
+    row = {r["config"]: r for r in consistency_table(spec, results)}["default"]
+    assert row["vsbest_roll"] == pytest.approx(1.0)
+    results[3] = res("preset:consumer", 0.04)                           # usable and better
+    row = {r["config"]: r for r in consistency_table(spec, results)}["default"]
+    assert row["vsbest_roll"] == pytest.approx(1.25)
