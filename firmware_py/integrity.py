@@ -75,6 +75,7 @@ class _StepRecord:
     too_large: bool
     inconsistent: bool          # the window full and not consistent
     inflation: float
+    verdicts: int               # consistent * 2 + inconsistent: the part of a state's slot (_state_slot) the window decides
     consider_kf: int | None = None
     tilt_var: float = 0.0
     rotation_var: float = 0.0
@@ -105,6 +106,12 @@ class AttitudeIntegrity:
         # the epoch, the one key of the per-step record (_step_record)
         self._epoch = 0
         self._record: _StepRecord | None = None
+        # assess returns one of a few IntegrityStates (3 x 3 channel states, tight, two window
+        # verdicts): each built once, at its first use, then shared (frozen; building one costs
+        # more than the rest of assess, once per IMU sample)
+        self._states: list[IntegrityState | None] = [None] * 72
+        self._no_estimate = IntegrityState(*(NOT_REPORTED if not enabled else (Channel.INVALID,) * 2),
+                                           False, False, False)
 
     def start(self, ta) -> None:
         """A new alignment (``ta`` just started): a fresh NIS window, the accelerometer-bias prior
@@ -125,8 +132,9 @@ class AttitudeIntegrity:
         if rec is None or rec.epoch != self._epoch:
             mon = self.nis
             consistent = mon.consistent()
-            rec = self._record = _StepRecord(self._epoch, consistent, mon.too_large(),
-                                             mon.full() and not consistent, mon.inflation())
+            inconsistent = mon.full() and not consistent
+            rec = self._record = _StepRecord(self._epoch, consistent, mon.too_large(), inconsistent,
+                                             mon.inflation(), consistent * 2 + inconsistent)
         return rec
 
     def sigma(self, ta) -> tuple[float, float, float]:
@@ -158,8 +166,7 @@ class AttitudeIntegrity:
     def assess(self, sigma: tuple | None) -> IntegrityState:
         """Judge one output with the reported ``sigma`` (None: no estimate)."""
         if sigma is None:
-            return IntegrityState(*(NOT_REPORTED if not self.enabled else (Channel.INVALID,) * 2),
-                                  False, False, False)
+            return self._no_estimate
         sr, sp, sh = sigma
         tight = sr < self._aligned_rp and sp < self._aligned_rp and sh < self._aligned_h
         if not self.enabled:        # the v1.0 rules
@@ -168,6 +175,11 @@ class AttitudeIntegrity:
         rec = self._step_record()
         rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, rec.too_large)
         hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, rec.too_large)
-        valid = rp is not Channel.INVALID and hd is not Channel.INVALID
-        ok = rp is Channel.GOOD and hd is Channel.GOOD and rec.consistent and tight
-        return IntegrityState(rp, hd, valid, ok, rec.inconsistent)
+        # the state's slot: everything it is built from (too_large is in rp and hd)
+        slot = ((rp - Channel.GOOD) * 3 + hd - Channel.GOOD) * 8 + tight * 4 + rec.verdicts
+        st = self._states[slot]
+        if st is None:
+            valid = rp is not Channel.INVALID and hd is not Channel.INVALID
+            ok = rp is Channel.GOOD and hd is Channel.GOOD and rec.consistent and tight
+            st = self._states[slot] = IntegrityState(rp, hd, valid, ok, rec.inconsistent)
+        return st

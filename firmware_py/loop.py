@@ -202,8 +202,7 @@ class Firmware:
             return []
         if kind is MasterPosition:
             self._position = result
-            if self.ta is not None:
-                self.judge.changed()
+            if self.ta is not None:     # the judgement stands: sigma does not depend on the position
                 self.ta.on_position(result.lat, result.lon, result.height)
             return []
         # our own outputs echoed back, or other data sets: not for us

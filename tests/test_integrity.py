@@ -5,7 +5,7 @@ import math
 import pytest
 
 from firmware_py import consistency
-from firmware_py.integrity import AttitudeIntegrity, Channel, IntegrityConfig
+from firmware_py.integrity import AttitudeIntegrity, Channel, IntegrityConfig, IntegrityState, channel_state
 
 D = math.radians
 
@@ -130,3 +130,41 @@ def test_one_filter_step_renews_the_reported_sigma_and_the_verdicts_together():
     assert st.inconsistent and not st.aligned_ok and st.roll_pitch is Channel.DEGRADED
     assert m.sigma(other) == reference(other) != after      # another engine, the same step
     assert m.sigma(ta) == after
+
+
+def _fresh_state(m: AttitudeIntegrity, sigma) -> IntegrityState:
+    """The verdict built from the rules directly (nothing shared, nothing remembered)."""
+    c, mon = m.cfg, m.nis
+    sr, sp, sh = sigma
+    consistent, too_large = mon.consistent(), mon.too_large()
+    rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, too_large)
+    hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, too_large)
+    tight = sr < D(c.aligned_rp_sigma_deg) and sp < D(c.aligned_rp_sigma_deg) and sh < D(c.aligned_heading_sigma_deg)
+    return IntegrityState(rp, hd, Channel.INVALID not in (rp, hd),
+                          rp is Channel.GOOD and hd is Channel.GOOD and consistent and tight,
+                          mon.full() and not consistent)
+
+
+def test_shared_verdicts_equal_the_rules_applied_afresh():
+    # assess hands out one IntegrityState per (channel states, tight, window verdicts): on every
+    # side of every limit, with the window filling, consistent, too large and too small, the shared
+    # state must be the one the rules build afresh (and built once per such slot, not per call)
+    limits = (0.066, 0.2, 2.0)
+    values = [D(x) for x in (0.01, 0.1, 0.5, 3.0)] + [D(x) * f for x in limits for f in (1 - 1e-15, 1.0, 1 + 1e-15)]
+    values += [math.nan, math.inf]
+    sigmas = [(a, b, h) for a in values for b in values[::3] + [math.nan] for h in values[::2]]
+    m = AttitudeIntegrity(IntegrityConfig())
+    built: dict = {}        # id -> state (kept alive, so an id is never reused)
+    for nis in [None, 3.0] + [3.0] * 60 + [12.0] * 60 + [0.2] * 60:
+        if nis is not None:
+            m.on_update(_Step(nis))
+        for s in sigmas:
+            st = m.assess(s)
+            assert st == _fresh_state(m, s), (nis, s)
+            assert m.assess(s) is st
+            built[id(st)] = st
+    assert len(built) <= 3 * 3 * 2 * 3         # channel states x tight x window verdicts
+    kinds = {(st.roll_pitch, st.heading, st.aligned_ok, st.inconsistent) for st in built.values()}
+    assert {k[0] for k in kinds} == {Channel.GOOD, Channel.DEGRADED, Channel.INVALID}
+    assert any(k[2] for k in kinds) and any(k[3] for k in kinds)
+    assert m.assess(None) == IntegrityState(Channel.INVALID, Channel.INVALID, False, False, False)
