@@ -75,7 +75,7 @@ class _StepRecord:
     too_large: bool
     inconsistent: bool          # the window full and not consistent
     inflation: float
-    verdicts: int               # consistent * 2 + inconsistent: the part of a state's slot (_state_slot) the window decides
+    verdicts: int               # consistent * 2 + inconsistent: the window's part of assess's state slot
     consider_kf: int | None = None
     tilt_var: float = 0.0
     rotation_var: float = 0.0

@@ -139,7 +139,8 @@ def _fresh_state(m: AttitudeIntegrity, sigma) -> IntegrityState:
     consistent, too_large = mon.consistent(), mon.too_large()
     rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, too_large)
     hd = channel_state(sh, c.degraded_sigma_deg, c.invalid_sigma_deg, too_large)
-    tight = sr < D(c.aligned_rp_sigma_deg) and sp < D(c.aligned_rp_sigma_deg) and sh < D(c.aligned_heading_sigma_deg)
+    lim_rp, lim_h = D(c.aligned_rp_sigma_deg), D(c.aligned_heading_sigma_deg)
+    tight = sr < lim_rp and sp < lim_rp and sh < lim_h
     return IntegrityState(rp, hd, Channel.INVALID not in (rp, hd),
                           rp is Channel.GOOD and hd is Channel.GOOD and consistent and tight,
                           mon.full() and not consistent)
@@ -150,7 +151,8 @@ def test_shared_verdicts_equal_the_rules_applied_afresh():
     # side of every limit, with the window filling, consistent, too large and too small, the shared
     # state must be the one the rules build afresh (and built once per such slot, not per call)
     limits = (0.066, 0.2, 2.0)
-    values = [D(x) for x in (0.01, 0.1, 0.5, 3.0)] + [D(x) * f for x in limits for f in (1 - 1e-15, 1.0, 1 + 1e-15)]
+    values = [D(x) for x in (0.01, 0.1, 0.5, 3.0)]
+    values += [D(x) * f for x in limits for f in (1 - 1e-15, 1.0, 1 + 1e-15)]
     values += [math.nan, math.inf]
     sigmas = [(a, b, h) for a in values for b in values[::3] + [math.nan] for h in values[::2]]
     m = AttitudeIntegrity(IntegrityConfig())
