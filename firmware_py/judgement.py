@@ -13,8 +13,11 @@ sigma + integrity verdict, wired for the loop (issue 13; docs/architecture.md).
 The reported sigma and the :class:`~firmware_py.integrity.IntegrityState` are asked per tick
 (the ALIGNED rule), per output and per accuracy frame, but change only when the engine or the
 monitor is fed: :meth:`EstimateJudge.judgement` memoizes them until :meth:`changed` (the loop
-calls it before every call that feeds the engine; :meth:`start` and :meth:`on_update` drop the
-memo themselves), so they are computed once per IMU sample, not 2-3 times (issue 17).
+calls it before every call that can change the estimate: an IMU sample, a master set offered to
+the filter; not a position, which the sigma does not depend on; :meth:`start` and
+:meth:`on_update` drop the memo themselves), so they are computed once per IMU sample, not 2-3
+times (issue 17). Not less often: the engine's sigma grows with every sample between two filter
+steps (``TransferAlignment.attitude_sigma``), though P itself changes only at a step.
 """
 from __future__ import annotations
 
