@@ -271,8 +271,14 @@ class TransferAlignment:
         """Attitude at ``t_us``, body rate, 1-sigma and health in one snapshot (for outputs)."""
         return Solution(self.attitude_at(t_us), self.rate_body(), self.attitude_sigma(), self.healthy)
 
-    def attitude_sigma(self) -> tuple[float, float, float]:
-        """1-sigma (roll, pitch, heading) of the stern attitude from the phi covariance (rad)."""
+    @property
+    def t_imu_us(self) -> int:
+        """Time of the last IMU sample integrated (the time :meth:`attitude_sigma` is at)."""
+        return self._t_imu
+
+    def attitude_sigma(self, t_us: int | None = None) -> tuple[float, float, float]:
+        """1-sigma (roll, pitch, heading) of the stern attitude from the phi covariance (rad), at
+        the last IMU sample or, ``t_us``, at a later IMU time with no filter step in between."""
         if self.kf is None:
             return (float("nan"),) * 3
         # P changes only at a filter step: cache per step (the output loop asks at 100 Hz)
@@ -286,7 +292,7 @@ class TransferAlignment:
         _, (vr, vp, vh), eps2 = self._sigma_cache
         # growth since the last filter step (master gap / coasting): ARW plus the gyro-bias
         # uncertainty integrated over the gap
-        t = max((self._t_imu - self._t_filter) * 1e-6, 0.0)
+        t = max(((self._t_imu if t_us is None else t_us) - self._t_filter) * 1e-6, 0.0)
         grow = self.cfg.imu.gyro_arw ** 2 * t + eps2 * t * t
         sqrt = math.sqrt        # per output and tick: no generator
         return (sqrt(vr + grow), sqrt(vp + grow), sqrt(vh + grow))

@@ -137,9 +137,10 @@ class AttitudeIntegrity:
                                              mon.inflation(), consistent * 2 + inconsistent)
         return rec
 
-    def sigma(self, ta) -> tuple[float, float, float]:
-        """The (roll, pitch, heading) 1-sigma the unit reports, rad."""
-        sig = ta.attitude_sigma()
+    def sigma(self, ta, t_us: int | None = None) -> tuple[float, float, float]:
+        """The (roll, pitch, heading) 1-sigma the unit reports, rad (``t_us``: at a later IMU time
+        with no filter step in between, :meth:`TransferAlignment.attitude_sigma`)."""
+        sig = ta.attitude_sigma(t_us)
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
         rec = self._step_record()

@@ -16,8 +16,18 @@ monitor is fed: :meth:`EstimateJudge.judgement` memoizes them until :meth:`chang
 calls it before every call that can change the estimate: an IMU sample, a master set offered to
 the filter; not a position, which the sigma does not depend on; :meth:`start` and
 :meth:`on_update` drop the memo themselves), so they are computed once per IMU sample, not 2-3
-times (issue 17). Not less often: the engine's sigma grows with every sample between two filter
-steps (``TransferAlignment.attitude_sigma``), though P itself changes only at a step.
+times (issue 17). The engine's sigma grows with every sample between two filter steps
+(``TransferAlignment.attitude_sigma``), though P itself changes only at a step, so the numeric
+sigma is recomputed per sample, and only when an output needs its value (:meth:`sigma`).
+
+The verdict needs it less often (:meth:`verdict`): between two steps the reported sigma is a
+non-decreasing function of the IMU time (every operation from the gap to the reported sigma is
+monotone, in floating point too), every comparison the verdict is made of is monotone in it, so
+a verdict equal at two IMU times is the verdict at every time in between. After each fresh
+verdict the judge computes it once more a little ahead (:data:`LOOKAHEAD_US`) and, if equal,
+keeps it until then. It is computed afresh at the first ask after any change of what the
+engine's per-step sigma cache is keyed on (a step, a start, a fault, a new filter): that first
+ask fixes the attitude the cached Jacobian is taken at, so it stays at the same moment.
 """
 from __future__ import annotations
 
@@ -26,6 +36,10 @@ from .config import FirmwareConfig
 from .grade_id import GradeIdentifier
 from .imu_model import ADAPTIVE_GRADE
 from .integrity import AttitudeIntegrity, IntegrityConfig, IntegrityState
+
+# how far ahead (IMU time, us) a fresh verdict is checked, longest first: a filter period or more
+# (a step comes first and drops it), then shorter for a master gap near a sigma limit
+LOOKAHEAD_US = (1_000_000, 125_000)
 
 
 class EstimateJudge:
@@ -37,7 +51,9 @@ class EstimateJudge:
         a = cfg.alignment
         self.integrity = AttitudeIntegrity(IntegrityConfig.from_thresholds(cfg.thresholds), a.integrity_monitor)
         self.grade_id = GradeIdentifier() if a.imu_grade == ADAPTIVE_GRADE else None
-        self._memo: tuple | None = None     # (engine, reported sigma, IntegrityState)
+        self._memo: tuple | None = None     # (engine, reported sigma)
+        # (engine, its filter, its fault count, IMU time from, until, IntegrityState)
+        self._verdict: tuple | None = None
 
     # ------------------------------------------------------------------ IMU model
 
@@ -61,26 +77,46 @@ class EstimateJudge:
     # ------------------------------------------------------------------ the verdict
 
     def changed(self) -> None:
-        """The estimate is about to change (the engine is fed): the memo no longer holds."""
+        """The estimate is about to change (the engine is fed): the sigma memo no longer holds
+        (the verdict's memo says itself how long it holds)."""
         self._memo = None
 
     def start(self, ta) -> None:
         """``ta`` just started: a fresh integrity window."""
         self.integrity.start(ta)
-        self._memo = None
+        self._memo = self._verdict = None
 
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.integrity.on_update(result)
-        self._memo = None
+        self._memo = self._verdict = None
+
+    def sigma(self, ta) -> tuple[float, float, float]:
+        """The reported sigma of the running engine ``ta`` now."""
+        j = self._memo
+        if j is None or j[0] is not ta:
+            j = self._memo = (ta, self.integrity.sigma(ta))
+        return j[1]
+
+    def verdict(self, ta) -> IntegrityState:
+        """The :class:`IntegrityState` of the running engine ``ta`` now (module docstring)."""
+        v = self._verdict
+        t = ta.t_imu_us
+        if v is not None and v[0] is ta and v[1] is ta.kf and v[2] == ta.fault_count and v[3] <= t <= v[4]:
+            return v[5]
+        m = self.integrity
+        st = m.assess(self.sigma(ta))
+        until = t
+        for ahead in LOOKAHEAD_US:
+            if m.assess(m.sigma(ta, t + ahead)) == st:
+                until = t + ahead
+                break
+        self._verdict = (ta, ta.kf, ta.fault_count, t, until, st)
+        return st
 
     def judgement(self, ta) -> tuple[tuple[float, float, float], IntegrityState]:
         """(reported sigma, :class:`IntegrityState`) of the running engine ``ta`` now."""
-        j = self._memo
-        if j is None or j[0] is not ta:
-            sig = self.integrity.sigma(ta)
-            j = self._memo = (ta, sig, self.integrity.assess(sig))
-        return j[1], j[2]
+        return self.sigma(ta), self.verdict(ta)
 
     def no_estimate(self) -> IntegrityState:
         """The verdict of an output that carries no estimate."""

@@ -402,13 +402,17 @@ class Firmware:
         if self.modes.mode in (Mode.FINE, Mode.ALIGNED) and self._master_lost(now_us):
             self._set_mode(now_us, Mode.COASTING, "master data lost: free inertial")
 
-    def _judgement(self):
-        """(reported sigma, :class:`IntegrityState`) of the running engine's estimate now (memoized
-        by :meth:`EstimateJudge.judgement`)."""
-        return self.judge.judgement(self.ta)
+    def _verdict(self):
+        """The :class:`IntegrityState` of the running engine's estimate now (memoized by
+        :meth:`EstimateJudge.verdict`)."""
+        return self.judge.verdict(self.ta)
+
+    def _reported_sigma(self):
+        """The reported sigma of the running engine's estimate now (:meth:`EstimateJudge.sigma`)."""
+        return self.judge.sigma(self.ta)
 
     def _sigma_good(self) -> bool:
-        return self._judgement()[1].aligned_ok
+        return self._verdict().aligned_ok
 
     def _check_aligned(self, now_us: int) -> None:
         if self.ta is None or self.modes.mode not in (Mode.FINE, Mode.ALIGNED):
@@ -459,7 +463,7 @@ class Firmware:
             rate = ta.rate_body()
             fin = math.isfinite
             if fin(roll) and fin(pitch) and fin(heading) and fin(rate[0]) and fin(rate[1]) and fin(rate[2]):
-                judged = self._judgement()[1]
+                judged = self._verdict()
                 valid = (judged.att_valid
                          and not self.modes.coasted_longer_than(now_us, self._coast_max_us)
                          and not self.flags.recent(SternStatus.FAULT, now_us))
@@ -479,11 +483,11 @@ class Firmware:
         if self.ta is None:
             big = self._max_sigma * 3
             return SternAccuracy(big, big, big)
-        return SternAccuracy(*self._judgement()[0])
+        return SternAccuracy(*self._reported_sigma())
 
     def attitude_sigma(self) -> tuple[float, float, float]:
         """The (roll, pitch, heading) 1-sigma the unit reports now (rad; nan before alignment)."""
-        return self._judgement()[0] if self.ta is not None else (math.nan,) * 3
+        return self._reported_sigma() if self.ta is not None else (math.nan,) * 3
 
     def _diagnostics(self) -> Diagnostics:
         return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,
