@@ -60,8 +60,9 @@ class ImuNoise:
                 raise ValueError(f"ImuNoise.{k} must be finite and > 0 s, got {v!r}")
 
     # Datasheet typicals (in-run bias stability, ARW, VRW; Analog Devices ADIS16465/ADIS16470
-    # data sheets; accelerometer bias tempco of the class, 0.01/0.05/0.2 mg/K). Turn-on sigmas and correlation times are assumptions, the same as the
-    # scenario simulator's (tools/sim/sensors.py) so the filter is tuned for what is simulated.
+    # data sheets; accelerometer bias tempco of the class, 0.01/0.05/0.2 mg/K). Turn-on sigmas
+    # and correlation times are assumptions, the same as the scenario simulator's
+    # (tools/sim/sensors.py) so the filter is tuned for what is simulated.
     @classmethod
     def adis16465(cls) -> "ImuNoise":
         return cls(0.15 * ARW, 0.012 * VRW, 2.0 * DEG_H, 300.0, 3.6 * UG, 300.0,

@@ -128,10 +128,12 @@ def _nis_groups(e: list, s: list) -> tuple[float, float]:
             _nis3(s3[3], s3[4], s3[5], s4[3], s4[4], s4[5], s5[3], s5[4], s5[5], e[3], e[4], e[5]))
 
 
-def _group_nis(e: np.ndarray, S: np.ndarray) -> tuple[float, float]:
-    """NIS per measurement group (:data:`GROUPS`)."""
+def _group_nis(e: np.ndarray, S: np.ndarray, el: list | None = None,
+               sl: list | None = None) -> tuple[float, float]:
+    """NIS per measurement group (:data:`GROUPS`); ``el``/``sl``: ``e.tolist()``/``S.tolist()``
+    where the caller has them already."""
     if e.size == 6:
-        return _nis_groups(e.tolist(), S.tolist())
+        return _nis_groups(e.tolist() if el is None else el, S.tolist() if sl is None else sl)
     return tuple(_nis(e[g], S[g, g]) for g in GROUPS)
 
 
@@ -244,7 +246,7 @@ class SageHusaPaper(KalmanFilter):
         e = y - self.r
         HPH = H @ P_pred @ H.T
         S = HPH + self.R
-        nis = tuple(_nis(e[g], S[g, g]) for g in GROUPS)
+        nis = _group_nis(e, S)
         K = P_pred @ H.T @ np.linalg.inv(S)
         self.x = x_pred + K @ e
         self.P = (self._eye - K @ H) @ P_pred
@@ -288,7 +290,7 @@ class RobustSageHusa(KalmanFilter):
         r_mat = np.diag(r_use)
         S = HPH + r_mat
         el, sl = e.tolist(), S.tolist()
-        nis = _nis_groups(el, sl) if len(el) == 6 else _group_nis(e, S)
+        nis = _group_nis(e, S, el, sl)
         accepted = tuple(bool(v <= gt) for v, gt in zip(nis, self.gate))  # NaN -> rejected
         # ---- R adaptation (uses every innovation: they are the evidence about R)
         d = (1.0 - self.b) / (1.0 - self.b ** (self.k + 1 + self.prior_count))
