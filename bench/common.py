@@ -113,3 +113,20 @@ def repo_root() -> Path:
 
 def python_tag() -> str:
     return f"{sys.implementation.name} {platform.python_version()}"
+
+
+def run_main(prog: str, main, argv: Sequence[str] | None = None) -> int:
+    """``python -m bench.X`` entry point: a user error (a bad log, option or output file) is one
+    line naming it and exit 2, as for the ``shipatt`` commands (tools.cli.user_error is the one
+    list of what counts as a user error); a bug keeps its traceback."""
+    from tools.cli import user_error
+    try:
+        return int(main(argv) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # noqa: BLE001 - only user errors become a line
+        line = user_error(exc)
+        if line is None:
+            raise
+        print(f"{prog}: {line}", file=sys.stderr)
+        return 2

@@ -58,4 +58,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from bench.common import run_main
+    sys.exit(run_main("python -m bench.replay_memory", main))

@@ -144,4 +144,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from bench.common import run_main
+    sys.exit(run_main("python -m bench.robustness_24h", main))

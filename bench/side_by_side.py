@@ -251,4 +251,5 @@ def _render(args, argv) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from bench.common import run_main
+    sys.exit(run_main("python -m bench.side_by_side", main))

@@ -111,3 +111,18 @@ def test_speed_quick_runs_end_to_end(tmp_path):
     md = speed.report_markdown(spec, res, "shipatt bench speed --test", "test machine")
     assert "### Targets" in md and "| robust+ext |" in md
     assert np.isfinite(res["wall_s"])
+
+
+def test_bench_entry_points_turn_a_bad_log_into_one_line(tmp_path, capsys):
+    """`python -m bench.profile_replay` on a cut log: one line naming the problem, exit 2."""
+    from bench.common import run_main
+    from bench.profile_replay import main
+    log = tmp_path / "cut.log"
+    log.write_text("(1.000000) can0 101#0011\n(1.005000) can0 10")
+    assert run_main("python -m bench.profile_replay", main, [str(log), "--repeats", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("python -m bench.profile_replay: line 2")
+    assert run_main("x", main, [str(tmp_path / "missing.log")]) == 2
+    assert "missing.log" in capsys.readouterr().err
+    with pytest.raises(ZeroDivisionError):          # a bug keeps its traceback
+        run_main("x", lambda argv: 1 / 0)
