@@ -71,6 +71,7 @@ from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResul
 from .error_model import ErrorModel, ModelParams, StateLayout
 from .imu_model import IMU_GRADES, IMU_PRESETS, WARMUP_TAU_S, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
+from .reanchor import MAX_RESTARTS, MountingAnchor
 from .sensor_errors import SensorErrors, compensate
 from .state_blocks import block_sigmas
 from .stern_history import RATE_AVG, SternHistory
@@ -126,6 +127,7 @@ class TransferAlignment:
         self._limits = None
         self._sigma_cache = None
         self.offered = False          # the last on_master set passed rule (1) of _due
+        self.reanchors = 0            # restarts from a learned mounting (firmware_py/reanchor.py)
 
     # ------------------------------------------------------------------ start / priors
     def start(self, t_us: int, master: MasterMeasurement, lat: float, lon: float,
@@ -137,7 +139,7 @@ class TransferAlignment:
         e = self.errors
         q_nm = euler2q(float(master.roll), float(master.pitch), float(master.heading))
         q_ns = qnormalize(qmul(q_nm, e.q_ms))
-        self._q_ms0 = e.q_ms
+        self.anchor = MountingAnchor(e.q_ms)     # the mounting columns' linearization point
         rb = master.rate_body
         w_m = self._omega_nb(q_nm, tuple(float(c) for c in rb) if rb is not None else (0.0, 0.0, 0.0), lat)
         vl = meas.lever_arm_velocity(q_nm, w_m, e.lever_arm)
@@ -168,6 +170,14 @@ class TransferAlignment:
         """
         self._fault(why)
         self.errors = self._init_errors
+        nav = self.nav
+        self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
+
+    def _reanchor(self, m: MasterMeasurement) -> None:
+        """Start the filter again from the learned mounting, the other parameters back to their
+        start values (firmware_py/reanchor.py says why)."""
+        self.reanchors += 1
+        self.errors = replace(self._init_errors, q_ms=self.errors.q_ms)
         nav = self.nav
         self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
 
@@ -432,7 +442,7 @@ class TransferAlignment:
         # unobservable phi/mu direction the estimate wanders, and an H that follows it would
         # feed the filter information that does not exist (EKF inconsistency; first-estimate
         # Jacobian). The master attitude is measured, so this reference carries no such drift.
-        c_ref = q2dcm(qmul(q_nm, self._q_ms0))
+        c_ref = q2dcm(qmul(q_nm, self.anchor.q_ms0))
         H = meas.build_H(L, c_nm, w_m, c_ref, a_n, w_ns_n, cfg.h_variant, out=self._H)
         vs = m.vel_sigma if m.vel_sigma is not None else cfg.master_vel_sigma
         sa = m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma
@@ -463,6 +473,9 @@ class TransferAlignment:
         else:
             self.healthy = True
             self._feedback(x, t_eval)
+            if (L.mount is not None and self.reanchors < MAX_RESTARTS
+                    and self.anchor.restart_due(self.errors.q_ms, t_eval)):
+                self._reanchor(m)
         self._updates += 1
         res = UpdateResult(t_eval, tuple(info.innovation.tolist()), float(info.nis[0]),
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),

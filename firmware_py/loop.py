@@ -101,6 +101,7 @@ class Firmware:
         self._clock_us = 0
         self._overruns_seen = 0
         self._last_fault_count = 0
+        self._last_reanchors = 0
         self.imu_gate = ImuGate()
         self._imu_back_rejects = 0
         self._diverged_since: int | None = None
@@ -306,6 +307,7 @@ class Firmware:
         self.ta = None
         self.schedule.restart()
         self._last_fault_count = 0
+        self._last_reanchors = 0
         self._set_mode(now_us, Mode.WAITING, f"{why}: alignment restarts from the master")
 
     def _on_master(self, now_us: int, m: MasterNav) -> None:
@@ -366,6 +368,15 @@ class Firmware:
                 self._event(now_us, f"filter reset: {self.ta.last_fault}")
                 if self.modes.mode is Mode.ALIGNED:
                     self._set_mode(now_us, Mode.FINE, "filter reset")
+        if self.ta.reanchors != self._last_reanchors:
+            self._last_reanchors = self.ta.reanchors
+            # as the configuration writes it (each angle within +-45 deg, heading signed)
+            r, p, h = (math.degrees(a) for a in self.ta.errors.mounting)
+            h = (h + 180.0) % 360.0 - 180.0
+            self._event(now_us, f"mounting far from the configured one: filter restarted from the learned "
+                                f"mounting_deg = [{r:.2f}, {p:.2f}, {h:.2f}]")
+            if self.modes.mode is Mode.ALIGNED:
+                self._set_mode(now_us, Mode.FINE, "restarted from the learned mounting")
         if self.modes.mode is Mode.COARSE:
             self._set_mode(now_us, Mode.FINE, "first filter update")
 

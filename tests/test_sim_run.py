@@ -16,7 +16,8 @@ from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 DEG = math.pi / 180.0
 NAMES = ["paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
          "ship-flexure", "ship-dropouts", "ship-quay",
-         "ship-ss2", "ship-harbour", "ship-straight", "ship-turns", "ship-consumer-calm"]  # issue 13
+         "ship-ss2", "ship-harbour", "ship-straight", "ship-turns", "ship-consumer-calm",
+         "ship-mounting"]  # issue 13
 
 
 @pytest.fixture(scope="module")

@@ -309,6 +309,18 @@ def _ship_consumer_calm() -> Scenario:
     return sc
 
 
+def _ship_mounting() -> Scenario:
+    # a unit installed degrees off the axes it was configured with (the configuration says 0):
+    # the coarse attitude starts degrees off, the hard case for the small-angle filter
+    # (firmware_py/reanchor.py), in the calm water where nothing hides it
+    sc = _ship_harbour()
+    sc.name = "ship-mounting"
+    sc.description = ("calm harbour as ship-harbour, the unit mounted 3.9 deg off its configured "
+                      "axes (mounting rotation (2, -1.5, 3) deg)")
+    sc.mounting_rad = (2.0 * DEG, -1.5 * DEG, 3.0 * DEG)
+    return sc
+
+
 def _ship_turns() -> Scenario:
     sc = _ship(4)
     sc.name = "ship-turns"
@@ -331,7 +343,7 @@ def _ship_quay() -> Scenario:
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _paper_vehicle_1(), _paper_vehicle_2(), _ship(3), _ship(4), _ship(5), _ship(6),
     _ship_flexure(), _ship_dropouts(), _ship_quay(), _ship(2), _ship_harbour(), _ship_straight(), _ship_turns(),
-    _ship_consumer_calm())}
+    _ship_consumer_calm(), _ship_mounting())}
 
 
 def get_scenario(name: str) -> Scenario:
