@@ -474,7 +474,8 @@ class TransferAlignment:
             self.healthy = True
             self._feedback(x, t_eval)
             if (L.mount is not None and self.reanchors < MAX_RESTARTS
-                    and self.anchor.restart_due(self.errors.q_ms, t_eval)):
+                    and self.anchor.restart_due(self.errors.q_ms, t_eval,
+                                                math.sqrt(float(self.kf.P.diagonal()[L.mount].max())))):
                 self._reanchor(m)
         self._updates += 1
         res = UpdateResult(t_eval, tuple(info.innovation.tolist()), float(info.nis[0]),

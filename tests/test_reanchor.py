@@ -35,6 +35,13 @@ def test_anchor_needs_the_offset_to_hold():
     assert not a.restart_due(near, HOLD_US)          # back inside: the hold starts again
     assert not a.restart_due(far, HOLD_US + 1)
     assert a.restart_due(far, 2 * HOLD_US + 1)
+    # an offset inside 3 sigma of the mounting's own uncertainty is no reason to restart
+    b = MountingAnchor(euler2q(0.0, 0.0, 0.0))
+    wide = 0.6 * MIN_OFFSET_RAD                       # 3 sigma = 1.8 x the offset floor
+    assert not b.restart_due(far, 0, wide) and not b.restart_due(far, 2 * HOLD_US, wide)
+    assert not b.restart_due(far, 3 * HOLD_US, wide)
+    assert b.restart_due(far, 3 * HOLD_US, 0.4 * MIN_OFFSET_RAD) is False   # the hold starts now
+    assert b.restart_due(far, 4 * HOLD_US, 0.4 * MIN_OFFSET_RAD)
 
 
 def _harbour_far_mounting():
