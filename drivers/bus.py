@@ -77,8 +77,9 @@ CAN_ERR_CRTL_ACTIVE = 0x40
 _CRTL_PASSIVE = CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE
 _CRTL_OVERFLOW = CAN_ERR_CRTL_RX_OVERFLOW | CAN_ERR_CRTL_TX_OVERFLOW
 
-#: ``poll()`` reads ``bus.state`` once every this many calls (1 s at the firmware's 5 ms loop):
-#: on some interfaces it is a driver query, too slow for every poll.
+#: ``poll()``/``recv()`` read ``bus.state`` once every this many calls (0.2-1 s in the live loop,
+#: which receives a frame or times out at a 5 ms tick ~1000 times a second): on some interfaces
+#: it is a driver query, too slow for every call.
 STATE_CHECK_POLLS = 200
 _FULL_ERRNOS = frozenset({errno.ENOBUFS, errno.EAGAIN, errno.EWOULDBLOCK})
 # python-can reports a full queue by message only on these paths (socketcan select() timeout;
@@ -372,10 +373,14 @@ class CanPort:
             raise ValueError(f"bad CAN id {can_id!r}")
         # one Message reused for every send (python-can interfaces serialise or copy it in
         # send(); building a Message per frame was a large part of the live loop's cost)
+        # data as bytes, not the bytearray can.Message(data=...) makes: every interface reads it
+        # as a buffer, and the virtual bus deep-copies the message once per receiver (a bytearray
+        # costs a reduce/reconstruct there, bytes are immutable and shared); receivers still get
+        # the bytearray their Message constructor makes
         msg = self._tx_msg
         msg.arbitration_id = can_id
         msg.is_extended_id = can_id > CAN_SFF_MASK
-        msg.data = bytearray(data)      # the type can.Message(data=...) gives
+        msg.data = data if type(data) is bytes else bytes(data)
         msg.dlc = len(data)
         try:
             self._send(msg, timeout)
@@ -406,10 +411,7 @@ class CanPort:
         Returns accepted data frames as ``(t_us, can_id, data)`` in arrival order; error frames
         update the stats/state and are not returned.
         """
-        self._polls_since_state_check += 1
-        if self._polls_since_state_check >= STATE_CHECK_POLLS:
-            self._polls_since_state_check = 0
-            self._check_bus_state()
+        self._count_state_check()
         out: list[tuple[int, int, bytes]] = []
         recv = self._recv
         for _ in range(max_frames):
@@ -427,9 +429,10 @@ class CanPort:
 
     def recv(self, timeout: float) -> tuple[int, int, bytes] | None:
         """Block up to ``timeout`` s for the next accepted data frame; None on timeout."""
+        self._count_state_check()
         deadline = time.monotonic() + timeout
+        left = timeout
         while True:
-            left = deadline - time.monotonic()
             try:
                 msg = self._recv(left if left > 0.0 else 0.0)
             except (can.CanError, OSError) as exc:
@@ -444,6 +447,13 @@ class CanPort:
                 return item
             if left <= 0.0:
                 return None
+            left = deadline - time.monotonic()   # a dropped frame: wait out the rest only
+
+    def _count_state_check(self) -> None:
+        self._polls_since_state_check += 1
+        if self._polls_since_state_check >= STATE_CHECK_POLLS:
+            self._polls_since_state_check = 0
+            self._check_bus_state()
 
     def _accept(self, msg: can.Message) -> tuple[int, int, bytes] | None:
         stats = self.stats

@@ -19,7 +19,6 @@ from firmware_py.loop import Firmware
 
 US = 1_000_000
 PROGRESS_EVERY = 20000  # frames between progress calls of a replay
-DRAIN_FRAMES = 16       # frames taken per wakeup after the first (a master set is 5, an IMU set 3)
 
 
 class ShipClock:
@@ -206,11 +205,12 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
     ticker = Ticker(period_us, clock=mono, late_us=late_threshold_us, max_catchup=0, start_ns=t0)
     end_ns = t0 + int(duration_s * 1e9) if duration_s is not None else None
     window_start = t0
-    window_busy = 0.0
+    window_busy_ns = 0
     window_max_ns = 0          # longest processing burst in the current one-second window
     watch = BusWatch()
     next_save_ns = t0 + int(save_interval_s * 1e9)
-    poll = getattr(port, "poll", None)
+    recv, send, on_frame = port.recv, port.send, fw.on_frame
+    latencies = stats.latencies_us
     # everything built so far (codec, filter, configuration) lives as long as the loop: out of
     # the collector's sight, so a full collection does not walk it (a p99 latency spike)
     gc.freeze()
@@ -222,27 +222,26 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
             remaining = deadline - mono()
             if remaining <= 0:
                 break
-            frame = port.recv(remaining / 1e9)
+            # frames already queued (the rest of an IMU or master set) come back from recv
+            # without blocking; the deadline is checked between frames, so a tick waits for one
+            # frame at most. (A poll after each wakeup cost an empty receive every time.)
+            frame = recv(remaining / 1e9)
             if frame is None:
                 continue
-            # one wakeup per burst: the frames already waiting (the rest of an IMU or master
-            # set) are taken without blocking, up to DRAIN_FRAMES so a tick is never held long
-            batch = [frame] + poll(DRAIN_FRAMES) if poll is not None else (frame,)
-            for _rx_us, can_id, data in batch:
-                b0 = mono()
-                now = clock.now_us()
-                outs = fw.on_frame(now, can_id, data)
-                for cid, d in outs:
-                    port.send(cid, d)
+            b0 = mono()
+            now = clock.now_us()
+            outs = on_frame(now, frame[1], frame[2])
+            for cid, d in outs:
+                send(cid, d)
+            b1 = mono()
+            if outs and len(latencies) < keep_latency:
+                latencies.append((b1 - b0) // 1000)   # to the CAN send, the main output
+            if outputs is not None:
+                outputs(now, outs)
                 b1 = mono()
-                if outs and len(stats.latencies_us) < keep_latency:
-                    stats.latencies_us.append((b1 - b0) // 1000)   # to the CAN send, the main output
-                if outputs is not None:
-                    outputs(now, outs)
-                    b1 = mono()
-                window_busy += (b1 - b0) / 1e9
-                if b1 - b0 > window_max_ns:
-                    window_max_ns = b1 - b0
+            window_busy_ns += b1 - b0
+            if b1 - b0 > window_max_ns:
+                window_max_ns = b1 - b0
         lateness = ticker.arrive()
         if len(stats.tick_jitter_us) < keep_latency:
             stats.tick_jitter_us.append(lateness // 1000)
@@ -250,21 +249,21 @@ def run_live(fw: Firmware, port, period_us: int, stop: StopFlag, clock: ShipCloc
         now = clock.now_us()
         outs = fw.on_tick(now)
         for cid, d in outs:
-            port.send(cid, d)
+            send(cid, d)
         if outputs is not None:
             outputs(now, outs)
         b1 = mono()
-        window_busy += (b1 - b0) / 1e9
-        window_max_ns = max(window_max_ns, b1 - b0)
+        window_busy_ns += b1 - b0
+        if b1 - b0 > window_max_ns:
+            window_max_ns = b1 - b0
         ticker.skip_missed(b1)   # deadlines passed while we worked: count, skip, keep the grid
         stats.ticks, stats.overruns, stats.late_ticks = (ticker.stats.ticks, ticker.stats.overruns,
                                                          ticker.stats.late)
         if b1 - window_start >= 1_000_000_000:
-            span = (b1 - window_start) / 1e9
-            fw.health.loop_load = window_busy / span
+            fw.health.loop_load = window_busy_ns / (b1 - window_start)
             fw.health.max_tick_time = window_max_ns / 1e9
-            stats.busy_s += window_busy
-            window_busy = 0.0
+            stats.busy_s += window_busy_ns / 1e9
+            window_busy_ns = 0
             window_max_ns = 0
             window_start = b1
         fw.health.overruns = stats.overruns

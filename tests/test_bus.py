@@ -131,6 +131,38 @@ def test_poll_is_bounded_and_recv_waits_for_accepted_frame(virtual_channel):
         assert rx.stats.rx_filtered == 1
 
 
+def test_sent_frames_keep_the_callers_bytes_and_arrive_as_python_can_messages(virtual_channel):
+    # the port reuses one Message and hands bytes (not a fresh bytearray) to the interface
+    with CanPort(BusConfig(channel=virtual_channel)) as tx, \
+            can.Bus(interface="virtual", channel=virtual_channel) as raw:
+        buf = bytearray(b"\x01\x02\x03")
+        assert tx.send(0x10, buf)
+        buf[0] = 0xFF                       # the caller reuses its buffer after the send
+        assert tx.send(0x18FF0001, b"\xaa" * 8)
+        assert tx.send(0x11, b"")
+        got = [raw.recv(1.0) for _ in range(3)]
+    assert [(m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data)) for m in got] == [
+        (0x10, False, 3, b"\x01\x02\x03"), (0x18FF0001, True, 8, b"\xaa" * 8), (0x11, False, 0, b"")]
+    assert all(type(m.data) is bytearray and not m.is_error_frame for m in got)
+
+
+def test_recv_alone_filters_counts_errors_and_checks_bus_state(virtual_channel):
+    # run_live receives with recv only: it must do everything poll does for the loop
+    fb, port, peer = _faulty_pair(virtual_channel, receive_ids=[0x20])
+    with port, peer:
+        peer.send(0x21, b"foreign")
+        fb.inject_error_frame(CAN_ERR_PROT)
+        peer.send(0x20, b"mine")
+        item = port.recv(1.0)
+        assert item is not None and item[1:] == (0x20, b"mine")
+        assert (port.stats.rx, port.stats.rx_filtered, port.stats.rx_error_frames) == (1, 1, 1)
+        assert port.recv(0.0) is None
+        fb.inject_bus_off(error_frame=False)        # only bus.state tells
+        for _ in range(busmod.STATE_CHECK_POLLS):
+            port.recv(0.0)
+        assert port.stats.state is PortState.BUS_OFF and port.stats.bus_off_events == 1
+
+
 def test_send_rejects_invalid_frames(virtual_channel):
     with CanPort(BusConfig(channel=virtual_channel)) as tx:
         with pytest.raises(ValueError):
