@@ -16,7 +16,14 @@ faster, so every frame is fully processed: k x the mechanization and filter work
 the real-rate stream padded with foreign-id frames up to a target bus load (frames the port must
 read and drop). The firmware's receive queue is bounded and the emulator never waits for room (a
 frame that finds the queue full is lost, as with a full socket buffer); a step is sustained when
-no frame is lost and the firmware did not raise.
+no frame is lost, the firmware did not raise and the emulator delivered the rate asked.
+
+The emulator stands for the bus, so that the steps measure the firmware: its messages are built
+before the timed window, frames due within PACE_EARLY_S go out without a sleep (a sleep overshoots
+by about that much), and when the thread was held up (the machine's scheduler, the interpreter
+lock) the backlog goes out at most at the rate of a 1 Mbit/s bus, not in one burst that no bus
+could deliver and that would overflow the queue however fast the firmware is. The firmware runs
+until DRAIN_S after the emulator's last frame, however late that was.
 """
 from __future__ import annotations
 
@@ -32,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.common import Frame, percentiles, spread
+from drivers.bus import MAX_CLASSIC_BITRATE
 
 SCENARIO = "ship-ss5"
 GRADE = "adis16470"
@@ -39,6 +47,10 @@ REPLAY_VARIANTS = (("robust", True), ("paper", True), ("kf", True), ("robust", F
 RX_QUEUE_FRAMES = 256        # bounded firmware receive queue for the loss criterion
 FOREIGN_ID = 0x7F0           # filler frames: an id the protocol does not use
 FULL_BUS_FPS = 4000.0        # 500 kbit/s fully loaded, ~125 bit frames
+FRAME_OVERHEAD_BITS = 50     # standard-id frame without data, and the 3-bit intermission (no stuff bits)
+DRAIN_S = 0.3                # the firmware runs on this long after the emulator's last frame
+CATCHUP_BURST_S = 1e-3       # bus time the emulator may run ahead of the modelled bus while catching up
+PACE_EARLY_S = 1e-4          # the emulator sends a frame due within this without sleeping first
 RATE_TOLERANCE = 0.98        # an offered rate within 2 % of the step's target counts as the target
 # issue 17's targets (the issue-4 ones were 100x, 15 % and 2 ms)
 TARGETS = {"replay_x_realtime": 300.0, "live_cpu_frac": 0.05, "p99_latency_ms": 1.0,
@@ -214,7 +226,13 @@ class LiveResult:
     offered_fps: float
     emulator_late_ms: float       # how far the emulator fell behind its schedule at worst
     crashed: str | None = None    # the firmware raised: the exception text
+    scheduled_fps: float = 0.0    # the rate the schedule asked for (offered_fps is what went out)
     extra: dict = field(default_factory=dict)
+
+
+def _frame_s(dlc: int) -> float:
+    """Time a classic standard-id data frame occupies a CAN bus at its highest bit rate."""
+    return (FRAME_OVERHEAD_BITS + 8 * dlc) / MAX_CLASSIC_BITRATE
 
 
 def _schedule(frames, t_ref_us: int, scale: float, duration_s: float, filler_fps: float, lead_s: float):
@@ -267,42 +285,58 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     abort = threading.Event()
     imu_send_ns: list[int] = []
     att_recv_ns: list[int] = []
-    emu = {"sent": 0, "late_s": 0.0}
+    emu = {"sent": 0, "late_s": 0.0, "span_s": 0.0}
     fw_cpu = {}
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     pc = time.perf_counter
     pcn = time.perf_counter_ns
 
+    # every message built before the timed window: the emulator thread only paces and sends
+    plan = [(off, can.Message(arbitration_id=cid, is_extended_id=False, data=bytes(data)), cid in imu_ids,
+             _frame_s(len(data))) for off, cid, data in sched]
+
     def emulator(start: float):
-        msg = can.Message(is_extended_id=False, dlc=8)
         late = 0.0
         n = dropped = 0
-        for off, cid, data in sched:
+        first = None
+        sleep, send = time.sleep, tx.send
+        free = 0.0      # when the modelled bus has carried the previous frame
+        for off, msg, is_imu, frame_s in plan:
             if abort.is_set():
                 break
             target = start + off
-            d = target - pc()
-            if d > 0:
-                time.sleep(d)
-            else:
-                late = max(late, -d)
-            msg.arbitration_id = cid
-            msg.data = bytearray(data)
+            now = pc()
+            if target - now > PACE_EARLY_S:
+                sleep(target - now)   # a sleep overshoots by ~0.1 ms: frames due sooner go out now
+            elif free - now > CATCHUP_BURST_S:
+                # behind (the thread was held up by the machine or the interpreter lock): the
+                # backlog goes out no faster than a 1 Mbit/s bus carries it on average, in bursts
+                # of at most CATCHUP_BURST_S of bus time, not all at once as no bus delivers it
+                sleep(free - now - CATCHUP_BURST_S)
+            sent = pc()
+            if first is None:
+                first = sent
+            if sent - target > late:
+                late = sent - target
             try:
                 # no waiting: a full receive queue loses the frame, as a full socket buffer does
-                tx.send(msg, timeout=0.0)
+                send(msg, timeout=0.0)
             except can.CanError:
                 dropped += 1
-            if cid in imu_ids:
+            if is_imu:
                 imu_send_ns.append(pcn())
             n += 1
+            free = (sent if sent > free else free) + frame_s
         emu["sent"], emu["late_s"], emu["dropped"] = n, late, dropped
+        emu["span_s"] = pc() - first if first is not None else 0.0
 
     def firmware_thread():
         c0 = time.thread_time()
         w0 = pc()
         try:
-            stats = run_live(fw, port, period_us, stop, clock=clock, duration_s=duration_s + lead_s + 0.3)
+            # until the emulator is done and DRAIN_S more (stop below), however late it ran:
+            # a frame the firmware never got to read is lost, one still being sent is not
+            stats = run_live(fw, port, period_us, stop, clock=clock)
         except Exception as exc:  # noqa: BLE001 - a firmware crash is a result to report, not a hang
             fw_cpu["error"] = f"{type(exc).__name__}: {exc}"
             abort.set()
@@ -326,6 +360,8 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
         et = threading.Thread(target=emulator, args=(pc0,), name="emulator")
         et.start()
         et.join()
+        time.sleep(DRAIN_S)
+        stop.stop = True
         threads[0].join()
         rx_stop.set()
         for t in threads[1:]:
@@ -355,8 +391,8 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
         cpu_frac=fw_cpu["cpu"] / wall, busy_frac=stats.busy_s / wall,
         tick_jitter_us=percentiles(stats.tick_jitter_us), latency_us=percentiles(lat),
         processing_us=percentiles(stats.latencies_us), overruns=stats.overruns, late_ticks=stats.late_ticks,
-        outputs=fw.stats.outputs, offered_fps=emu["sent"] / duration_s,
-        emulator_late_ms=1e3 * emu["late_s"],
+        outputs=fw.stats.outputs, offered_fps=emu["sent"] / max(duration_s, emu["span_s"]),
+        emulator_late_ms=1e3 * emu["late_s"], scheduled_fps=len(plan) / duration_s,
         extra={"imu_samples": fw.stats.imu_samples, "updates": fw.stats.updates, "mode": fw.mode.name,
                "master_sets": fw.stats.master_sets, "master_invalid": fw.stats.master_invalid,
                "frame_errors": {k.name: v for k, v in fw.stats.frame_errors.items() if v},
@@ -415,7 +451,7 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
         compressed.append({"scale": k, **_rate_row(r)})
         if progress:
             progress(f"rate x{k}: {r.offered_fps:.0f} frames/s offered, lost {r.lost}, cpu {100 * r.cpu_frac:.0f} %")
-        if r.lost > 0 or r.crashed:
+        if _failed(compressed[-1]) or not _delivered(compressed[-1]):
             break
     padded = []
     for fps in spec.filler_fps:
@@ -425,22 +461,37 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
         if progress:
             progress(f"padded to {fps:.0f} frames/s: offered {r.offered_fps:.0f}, lost {r.lost}, "
                      f"cpu {100 * r.cpu_frac:.0f} %")
-        if r.lost > 0 or r.crashed:
+        if _failed(padded[-1]) or not _delivered(padded[-1]):
             break
-    ok_c = [row["offered_fps"] for row in compressed if row["lost"] == 0 and not row["crashed"]]
-    ok_p = [row["offered_fps"] for row in padded if row["lost"] == 0 and not row["crashed"]]
+    ok_c = [row["offered_fps"] for row in compressed if not _failed(row) and _delivered(row)]
+    ok_p = [row["offered_fps"] for row in padded if not _failed(row) and _delivered(row)]
     return {"compressed": compressed, "padded": padded,
             "max_sustained_compressed_fps": max(ok_c) if ok_c else 0.0,
             "max_sustained_padded_fps": max(ok_p) if ok_p else 0.0,
-            "compressed_limit_reached": any(row["lost"] > 0 or row["crashed"] for row in compressed),
-            "padded_limit_reached": any(row["lost"] > 0 or row["crashed"] for row in padded)}
+            # the firmware lost frames or raised: its limit was found
+            "compressed_limit_reached": any(_failed(row) for row in compressed),
+            "padded_limit_reached": any(_failed(row) for row in padded),
+            # the emulator could not deliver the step (more than its 1 Mbit/s bus carries)
+            "compressed_bus_limited": any(not _delivered(row) for row in compressed),
+            "padded_bus_limited": any(not _delivered(row) for row in padded)}
+
+
+def _failed(row: dict) -> bool:
+    return row["lost"] > 0 or bool(row["crashed"])
+
+
+def _delivered(row: dict) -> bool:
+    """The emulator sent the step's frames at (nearly) the rate asked; rows without the figure
+    (older results) count as delivered."""
+    return row["offered_fps"] >= RATE_TOLERANCE * row.get("scheduled_fps", 0.0)
 
 
 def _rate_row(r: LiveResult) -> dict:
     return {"offered_fps": r.offered_fps, "sent": r.sent, "processed": r.processed, "lost": r.lost,
             "crashed": r.crashed,
             "cpu_frac": r.cpu_frac, "busy_frac": r.busy_frac, "overruns": r.overruns,
-            "processing_p99_us": r.processing_us["p99"], "emulator_late_ms": r.emulator_late_ms}
+            "processing_p99_us": r.processing_us["p99"], "emulator_late_ms": r.emulator_late_ms,
+            "scheduled_fps": r.scheduled_fps}
 
 
 def run_all(spec: SpeedSpec, progress=None) -> dict:
@@ -465,7 +516,11 @@ def _sp(d: dict, digits=1, scale=1.0) -> str:
 
 
 def _lost(r: dict) -> str:
-    return f"{r['lost']} (firmware raised {r['crashed']})" if r.get("crashed") else str(r["lost"])
+    if r.get("crashed"):
+        return f"{r['lost']} (firmware raised {r['crashed']})"
+    if not _delivered(r):
+        return f"{r['lost']} ({r['scheduled_fps']:.0f} asked: more than the bus carries)"
+    return str(r["lost"])
 
 
 def _verdict(ok: bool, text: str) -> str:
@@ -577,8 +632,19 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
     for r in rt["padded"]:
         L.append(f"| {r['target_fps']:.0f} | {r['offered_fps']:.0f} | {_lost(r)} | {100 * r['cpu_frac']:.0f} | "
                  f"{r['overruns']} | {r['processing_p99_us']:.0f} | {r['emulator_late_ms']:.1f} |")
-    lim_c = "" if rt["compressed_limit_reached"] else " (no loss at the highest step tried: the limit is higher)"
-    lim_p = "" if rt["padded_limit_reached"] else " (no loss at the highest step tried)"
-    L.append(f"\nHighest sustained: {sc:.0f} frames/s all-firmware traffic{lim_c}; {sp_:.0f} frames/s padded{lim_p}. "
-             "'emulator behind' > a few ms means the in-process emulator, not the firmware, limited the step.\n")
+    def limit(kind: str) -> str:
+        if rt[f"{kind}_limit_reached"]:
+            return ""
+        if rt.get(f"{kind}_bus_limited"):
+            return (" (no loss: the next step asked for more than a 1 Mbit/s bus carries, so the emulator's bus, "
+                    "not the firmware, ended the ladder)")
+        return " (no loss at the highest step tried: the limit is higher)"
+    L.append(f"\nHighest sustained: {sc:.0f} frames/s all-firmware traffic{limit('compressed')}; "
+             f"{sp_:.0f} frames/s padded{limit('padded')}. A step is sustained when every frame was read "
+             f"(none found the queue full, the firmware did not raise) and at least {100 * RATE_TOLERANCE:.0f} % of "
+             "the asked rate went out. The emulator models the bus: frames are built before the timed window, "
+             f"sent on schedule, and after the emulator thread was held up (the machine's scheduler, the "
+             f"interpreter lock) the backlog goes out no faster than a {MAX_CLASSIC_BITRATE // 1000} kbit/s "
+             "bus carries it (a burst no bus could deliver would measure the emulator, not the firmware). "
+             "'emulator behind' is the latest a frame went out against its schedule.\n")
     return "\n".join(L)
