@@ -230,6 +230,32 @@ class LiveResult:
     extra: dict = field(default_factory=dict)
 
 
+class BusPacer:
+    """When the emulator sends its next frame: on schedule, and when behind, no faster than a bus.
+
+    ``delay(target, now)`` is how long to sleep before sending a frame due at ``target``; frames
+    due within ``early_s`` go out at once (a sleep overshoots by about that much). After the
+    thread was held up (the machine's scheduler, the interpreter lock) the backlog goes out no
+    faster than the modelled bus carries it (``sent(t, frame_s)``: the frame occupies the bus
+    for ``frame_s``), in bursts of at most ``burst_s`` of bus time: a backlog sent all at once is
+    a burst no bus delivers, and it would overflow the firmware's queue however fast it is.
+    """
+
+    def __init__(self, early_s: float = PACE_EARLY_S, burst_s: float = CATCHUP_BURST_S) -> None:
+        self.early_s, self.burst_s = early_s, burst_s
+        self.free = -math.inf      # when the modelled bus has carried the previous frame
+
+    def delay(self, target: float, now: float) -> float:
+        if target - now > self.early_s:
+            return target - now
+        if self.free - now > self.burst_s:
+            return self.free - now - self.burst_s
+        return 0.0
+
+    def sent(self, t: float, frame_s: float) -> None:
+        self.free = (t if t > self.free else self.free) + frame_s
+
+
 def _frame_s(dlc: int) -> float:
     """Time a classic standard-id data frame occupies a CAN bus at its highest bit rate."""
     return (FRAME_OVERHEAD_BITS + 8 * dlc) / MAX_CLASSIC_BITRATE
@@ -300,19 +326,14 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
         n = dropped = 0
         first = None
         sleep, send = time.sleep, tx.send
-        free = 0.0      # when the modelled bus has carried the previous frame
+        pacer = BusPacer()
         for off, msg, is_imu, frame_s in plan:
             if abort.is_set():
                 break
             target = start + off
-            now = pc()
-            if target - now > PACE_EARLY_S:
-                sleep(target - now)   # a sleep overshoots by ~0.1 ms: frames due sooner go out now
-            elif free - now > CATCHUP_BURST_S:
-                # behind (the thread was held up by the machine or the interpreter lock): the
-                # backlog goes out no faster than a 1 Mbit/s bus carries it on average, in bursts
-                # of at most CATCHUP_BURST_S of bus time, not all at once as no bus delivers it
-                sleep(free - now - CATCHUP_BURST_S)
+            d = pacer.delay(target, pc())
+            if d > 0.0:
+                sleep(d)
             sent = pc()
             if first is None:
                 first = sent
@@ -326,7 +347,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
             if is_imu:
                 imu_send_ns.append(pcn())
             n += 1
-            free = (sent if sent > free else free) + frame_s
+            pacer.sent(sent, frame_s)
         emu["sent"], emu["late_s"], emu["dropped"] = n, late, dropped
         emu["span_s"] = pc() - first if first is not None else 0.0
 

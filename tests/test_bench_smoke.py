@@ -89,6 +89,34 @@ def test_stage_grouping_charges_c_calls_to_callers():
     assert own["strapdown"] > 0.5 * sum(own.values())
 
 
+def _paced(pacer, targets, frame_s, stall_until=0.0):
+    """Send times the pacer gives on a virtual clock (the emulator thread held up until ``stall_until``)."""
+    now, out = stall_until, []
+    for target in targets:
+        now += pacer.delay(target, now)
+        out.append(now)
+        pacer.sent(now, frame_s)
+    return out
+
+
+def test_emulator_pacer_keeps_schedule_and_drains_a_backlog_at_the_bus_rate():
+    frame_s = speed._frame_s(8)
+    assert frame_s == pytest.approx(114e-6)                 # 8 data bytes at 1 Mbit/s
+    # on schedule: every frame at its time (those due within early_s at once)
+    targets = [0.001 * k for k in range(20)]
+    sent = _paced(speed.BusPacer(), targets, frame_s)
+    assert all(t <= s <= t + 1e-12 for t, s in zip(targets, sent))
+    # held up 50 ms: the 50 frames now due go out no faster than the bus carries them, in bursts
+    # of at most burst_s of bus time, then the schedule resumes
+    p = speed.BusPacer()
+    sent = _paced(p, [0.001 * k for k in range(200)], frame_s, stall_until=0.05)
+    for i in range(len(sent)):
+        for j in range(i + 1, min(i + 60, len(sent))):
+            assert sent[j] - sent[i] >= (j - i) * frame_s - p.burst_s - 1e-12
+    assert sent[-1] == pytest.approx(0.199)                 # caught up: back on schedule
+    assert all(s >= 0.05 for s in sent)
+
+
 @pytest.mark.slow
 def test_speed_quick_runs_end_to_end(tmp_path):
     spec = speed.SpeedSpec(replay_s=3.0, repeats=1, live_s=1.0, live_repeats=1, step_s=0.6, scales=(2,),
