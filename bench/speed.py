@@ -208,6 +208,10 @@ class ScaledClock:
     def now_us(self) -> int:
         return self._wall0_us + int((time.monotonic_ns() - self._mono0) * self.scale) // 1000
 
+    def restart(self) -> None:
+        """Ship time ``_wall0_us`` is now (the stream was encoded against it before)."""
+        self._mono0 = time.monotonic_ns()
+
 
 @dataclass
 class LiveResult:
@@ -297,7 +301,6 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     # ship time of the run's t = 0 on the firmware's clock, ``lead_s`` of wall time from now, as
     # ``shipatt emulate`` does; frames encoded up front so the emulator only paces and sends
     clock = ScaledClock(scale)
-    pc0 = time.perf_counter() - (time.monotonic_ns() - clock._mono0) / 1e9
     epoch_us = clock._wall0_us + int(lead_s * scale * 1e6)
     limit_us = int((duration_s + lead_s) * scale * 1e6)
     frames = []
@@ -320,6 +323,11 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     # every message built before the timed window: the emulator thread only paces and sends
     plan = [(off, can.Message(arbitration_id=cid, is_extended_id=False, data=bytes(data)), cid in imu_ids,
              _frame_s(len(data))) for off, cid, data in sched]
+    # the clocks start once all that is built (it takes longer than the lead at high rates, and
+    # the first frames would start late and in a catch-up burst), with the setup's garbage gone
+    gc.collect()
+    clock.restart()
+    pc0 = time.perf_counter() - (time.monotonic_ns() - clock._mono0) / 1e9
 
     def emulator(start: float):
         late = 0.0
