@@ -48,6 +48,7 @@ RX_QUEUE_FRAMES = 256        # bounded firmware receive queue for the loss crite
 FOREIGN_ID = 0x7F0           # filler frames: an id the protocol does not use
 FULL_BUS_FPS = 4000.0        # 500 kbit/s fully loaded, ~125 bit frames
 FRAME_OVERHEAD_BITS = 50     # standard-id frame without data, and the 3-bit intermission (no stuff bits)
+RX_BATCH_S = 0.01            # the bench's receiver reads the bus's stamped frames this often
 DRAIN_S = 0.3                # the firmware runs on this long after the emulator's last frame
 CATCHUP_BURST_S = 1e-3       # bus time the emulator may run ahead of the modelled bus while catching up
 PACE_EARLY_S = 1e-4          # the emulator sends a frame due within this without sleeping first
@@ -295,8 +296,8 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     port = CanPort(BusConfig(interface="virtual", channel=channel, rx_queue_size=RX_QUEUE_FRAMES),
                    receive_ids=codec.inbound_ids())
     tx = can.Bus(interface="virtual", channel=channel)
-    rx = can.Bus(interface="virtual", channel=channel,
-                 can_filters=[{"can_id": att_id, "can_mask": 0x7FF, "extended": False}]) if receiver else None
+    # no can_filters: recv(0.0) of a filtering bus returns None at the first frame it drops
+    rx = can.Bus(interface="virtual", channel=channel) if receiver else None
     from tools.sim.transport import inbound_frames
     # ship time of the run's t = 0 on the firmware's clock, ``lead_s`` of wall time from now, as
     # ``shipatt emulate`` does; frames encoded up front so the emulator only paces and sends
@@ -318,7 +319,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     fw_cpu = {}
     period_us = int(round(1e6 / cfg.rates.loop_hz))
     pc = time.perf_counter
-    pcn = time.perf_counter_ns
+    wall_ns = time.time_ns   # the virtual bus stamps every frame with time.time() when it is sent
 
     # every message built before the timed window: the emulator thread only paces and sends
     plan = [(off, can.Message(arbitration_id=cid, is_extended_id=False, data=bytes(data)), cid in imu_ids,
@@ -328,6 +329,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     gc.collect()
     clock.restart()
     pc0 = time.perf_counter() - (time.monotonic_ns() - clock._mono0) / 1e9
+    wall0_ns = time.time_ns()     # the wall clock at ship time clock._wall0_us
 
     def emulator(start: float):
         late = 0.0
@@ -347,13 +349,13 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
                 first = sent
             if sent - target > late:
                 late = sent - target
+            if is_imu:
+                imu_send_ns.append(wall_ns())   # the bus's stamp of the frame, as the receiver's
             try:
                 # no waiting: a full receive queue loses the frame, as a full socket buffer does
                 send(msg, timeout=0.0)
             except can.CanError:
                 dropped += 1
-            if is_imu:
-                imu_send_ns.append(pcn())
             n += 1
             pacer.sent(sent, frame_s)
         emu["sent"], emu["late_s"], emu["dropped"] = n, late, dropped
@@ -375,10 +377,16 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
         fw_cpu["stats"] = stats
 
     def receiver_thread():
-        while not rx_stop.is_set():
-            m = rx.recv(0.05)
-            if m is not None:
-                att_recv_ns.append(pcn())
+        # Arrival = the bus's receive stamp of the attitude frame, read in batches: a receiver
+        # blocked in recv would be woken by every frame the firmware sends, and that wake-up (a
+        # futex call and an interpreter-lock hand-over) would be charged to the firmware thread,
+        # which a unit on a real bus, with its receivers elsewhere, does not pay.
+        stopping = False
+        while not stopping:
+            stopping = rx_stop.wait(RX_BATCH_S)
+            while (m := rx.recv(0.0)) is not None:
+                if m.arbitration_id == att_id and not m.is_extended_id:
+                    att_recv_ns.append(round(m.timestamp * 1e9))
 
     threads = [threading.Thread(target=firmware_thread, name="firmware")]
     if rx is not None:
@@ -407,7 +415,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
     # while it waits for the master) to one IMU period after the emulator's last IMU frame
     recv = np.array(att_recv_ns, dtype=np.int64)
     if fw.first_output_us is not None and len(imu_send_ns):
-        first_ns = int((pc0 + (fw.first_output_us - clock._wall0_us) / 1e6 / scale) * 1e9)
+        first_ns = wall0_ns + int((fw.first_output_us - clock._wall0_us) * 1000 / scale)
         last_ns = imu_send_ns[-1] + int(1e9 / cfg.rates.imu_hz / scale)
         recv = recv[(recv >= first_ns) & (recv <= last_ns)]
     else:
