@@ -434,7 +434,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
                "master_sets": fw.stats.master_sets, "master_invalid": fw.stats.master_invalid,
                "frame_errors": {k.name: v for k, v in fw.stats.frame_errors.items() if v},
                "firmware_frames": fw.stats.frames, "port_rx": port.stats.rx,
-               "port_rx_filtered": port.stats.rx_filtered})
+               "port_rx_filtered": port.stats.rx_filtered, "ticks_per_s": stats.ticks / wall})
 
 
 def _latencies(send_ns: np.ndarray, recv_ns: np.ndarray) -> np.ndarray:
@@ -472,6 +472,7 @@ def _live_summary(runs: list[LiveResult]) -> dict:
             "jitter_max_us": s(lambda r: r.tick_jitter_us["max"]),
             "overruns": s(lambda r: r.overruns), "late_ticks": s(lambda r: r.late_ticks),
             "lost": s(lambda r: r.lost), "offered_fps": s(lambda r: r.offered_fps),
+            "ticks_per_s": s(lambda r: r.extra.get("ticks_per_s", math.nan)),
             "crashes": [r.crashed for r in runs if r.crashed]}
 
 
@@ -638,19 +639,25 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
     for name, d, scale, digits in rows:
         L.append(f"| {name} | {_sp(d, digits, scale)} |")
     lat99, proc99 = ls["latency_p99_us"]["median"], ls["processing_p99_us"]["median"]
+    ticks = (ls.get("ticks_per_s") or {}).get("median") or math.nan
     if lat99 == lat99 and proc99 == proc99:
         L.append(f"\nWhere the latency goes: of the p99 {lat99:.0f} us, the firmware's own processing of the frame "
                  f"(p99 {proc99:.0f} us) is {100 * proc99 / max(lat99, 1e-9):.0f} %; the rest is waiting: the firmware "
                  "thread being scheduled (other processes on the machine, the emulator and receiver threads holding "
-                 "the interpreter lock) and the virtual bus hand-over. Of the CPU, "
-                 f"{100 * ls['busy_frac']['median']:.1f} points are frame and tick processing and "
+                 "the interpreter lock). Of the CPU, "
+                 f"{100 * ls['busy_frac']['median']:.1f} points are frame and tick processing (sending included) and "
                  f"{100 * (ls['cpu_frac']['median'] - ls['busy_frac']['median']):.1f} points the bus receive path "
-                 "(python-can virtual bus, CanPort filtering, timeouts).")
+                 f"and the loop around it: mostly waking up, ~{ls['offered_fps']['median'] + ticks:.0f} times a second "
+                 f"(every frame arrives on its own, the frames of a set 250 us apart, and {ticks:.0f} ticks), each a "
+                 "kernel wait and an interpreter-lock hand-over; then python-can's virtual bus and CanPort's "
+                 "filter.")
     if ls.get("crashes"):
         L.append(f"\n**The firmware raised during {len(ls['crashes'])} live run(s):** `{ls['crashes'][0]}`")
     L.append("\nEmulator, firmware and receiver are threads of one process (one interpreter lock): the latency "
-             "and jitter include waiting for the emulator/receiver threads; the firmware alone on a unit would "
-             "see less. Latency is matched to the newest IMU frame sent before the attitude frame arrived "
+             "and jitter include waiting for the emulator thread; the firmware alone on a unit would see less. "
+             "Latency is from the bus's own stamps: the IMU frame put on the bus to the attitude frame put on "
+             f"the bus (the receiver reads the stamped frames every {RX_BATCH_S * 1e3:.0f} ms, so that waking it "
+             "is not charged to the firmware), matched to the newest IMU frame sent before the attitude frame "
              "(unambiguous while it stays below the 5 ms IMU period).\n")
 
     L.append(f"### Highest inbound frame rate (steps of {spec.step_s:.0f} s, receive queue {RX_QUEUE_FRAMES} frames; "
