@@ -371,12 +371,12 @@ class CanPort:
             raise ValueError(f"{len(data)} data bytes > {MAX_CLASSIC_DLC} (classic CAN)")
         if not 0 <= can_id <= CAN_EFF_MASK:
             raise ValueError(f"bad CAN id {can_id!r}")
-        # one Message reused for every send (python-can interfaces serialise or copy it in
-        # send(); building a Message per frame was a large part of the live loop's cost)
-        # data as bytes, not the bytearray can.Message(data=...) makes: every interface reads it
-        # as a buffer, and the virtual bus deep-copies the message once per receiver (a bytearray
-        # costs a reduce/reconstruct there, bytes are immutable and shared); receivers still get
-        # the bytearray their Message constructor makes
+        # One Message reused for every send: python-can interfaces serialise or copy it in
+        # send(), and building a Message per frame was a large part of the live loop's cost.
+        # Its data is bytes, not the bytearray can.Message(data=...) makes: every interface reads
+        # it as a buffer, and the virtual bus deep-copies the message once per receiver, where a
+        # bytearray costs a reduce/reconstruct and bytes are shared (receivers still get the
+        # bytearray their Message constructor makes).
         msg = self._tx_msg
         msg.arbitration_id = can_id
         msg.is_extended_id = can_id > CAN_SFF_MASK
