@@ -519,8 +519,9 @@ def _failed(row: dict) -> bool:
 
 
 def _delivered(row: dict) -> bool:
-    """The emulator sent the step's frames at (nearly) the rate asked; rows without the figure
-    (older results) count as delivered."""
+    """The emulator sent the step's frames at (nearly) the rate asked (not when the step is beyond
+    what its bus carries, or the thread fell behind with too little spare bus time to catch up);
+    rows without the figure (older results) count as delivered."""
     return row["offered_fps"] >= RATE_TOLERANCE * row.get("scheduled_fps", 0.0)
 
 
@@ -557,7 +558,7 @@ def _lost(r: dict) -> str:
     if r.get("crashed"):
         return f"{r['lost']} (firmware raised {r['crashed']})"
     if not _delivered(r):
-        return f"{r['lost']} ({r['scheduled_fps']:.0f} asked: more than the bus carries)"
+        return f"{r['lost']} (not delivered: {r['scheduled_fps']:.0f} asked)"
     return str(r["lost"])
 
 
@@ -680,8 +681,8 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
         if rt[f"{kind}_limit_reached"]:
             return ""
         if rt.get(f"{kind}_bus_limited"):
-            return (" (no loss: the next step asked for more than a 1 Mbit/s bus carries, so the emulator's bus, "
-                    "not the firmware, ended the ladder)")
+            return (" (no loss: the emulator could not deliver the next step at the rate of the bus it models, "
+                    "so the emulator, not the firmware, ended the ladder)")
         return " (no loss at the highest step tried: the limit is higher)"
     L.append(f"\nHighest sustained: {sc:.0f} frames/s all-firmware traffic{limit('compressed')}; "
              f"{sp_:.0f} frames/s padded{limit('padded')}. A step is sustained when every frame was read "
