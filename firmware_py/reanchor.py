@@ -20,13 +20,18 @@ linearization (keeping them left the harbour case at 92 % inside 3 sigma). With 
 for >= 99.2 % of the worst run's valid outputs, against 0-7 % before. A unit mounted as
 configured never restarts (every named scenario: output byte-identical).
 
-Thresholds: 1 deg has a second-order error of 0.009 deg, below any sigma the unit reports; the
-hold ignores the first steps, where attitude and mounting are one unresolved direction and the
-estimate swings by a degree and back, and manoeuvres that move it for a few seconds; the 3 sigma
-keeps a low-grade unit, whose estimate wanders by a degree inside its own uncertainty, from
-restarts that cost it its learned biases. A threshold relative to the attitude sigma (restart only
-where the second-order error matters against it) spared consumer units more restarts but left
-the consumer harbour case at 69 % inside 3 sigma in its worst run: not adopted.
+Thresholds: 2 deg, because offsets up to about that size do not need it: with the mounting 2 deg
+off in pitch alone, or 3 deg off in heading alone, the same harbour case stays inside 3 sigma
+(>= 99 % of valid outputs, 6 seeds) without a restart, and a restart costs the learned biases.
+A first rule at 1 deg restarted 6 of 20 consumer runs at sea state 6 whose mounting was as
+configured (their estimate wanders by a degree inside its own uncertainty: the triads' rotation
+against the case is of that size) and cost them 0.20 -> 0.24 deg roll over the first minute; at
+2 deg no run of the 60 s matrix restarts except in ship-mounting. The offset must also be beyond
+:data:`SIGNIFICANCE` sigma of the mounting's own uncertainty, and hold for :data:`HOLD_US`: in the
+first steps attitude and mounting are one unresolved direction and the estimate swings by a
+degree and back, and a manoeuvre moves it for a few seconds. A threshold relative to the
+attitude sigma (restart only where the second-order error matters against it) left the consumer
+harbour case at 69 % inside 3 sigma in its worst run: not adopted.
 """
 from __future__ import annotations
 
@@ -35,13 +40,8 @@ from dataclasses import dataclass
 
 from .quat import q2rv, qconj, qmul
 
-MIN_OFFSET_RAD = math.radians(1.0)
+MIN_OFFSET_RAD = math.radians(2.0)
 HOLD_US = 10_000_000
-# ... and beyond 3 sigma of the mounting's own uncertainty: a consumer unit's estimate wanders by a
-# degree within what its sigma allows (its triads' rotation against the case is of that size),
-# and a restart costs it its learned biases (60 s matrix, consumer, median pitch / heading with
-# the bare 1 deg rule: harbour 0.152 -> 0.218 deg, turns 0.162 -> 0.201 deg heading; with the
-# 3 sigma the harbour and turns cells are back to 0.152 and 0.155)
 SIGNIFICANCE = 3.0
 # each restart starts closer to the true mounting; a mounting that still moves after this many
 # is not settling, and restarting again would only keep the unit unaligned
