@@ -489,7 +489,7 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
         compressed.append({"scale": k, **_rate_row(r)})
         if progress:
             progress(f"rate x{k}: {r.offered_fps:.0f} frames/s offered, lost {r.lost}, cpu {100 * r.cpu_frac:.0f} %")
-        if _failed(compressed[-1]) or not _delivered(compressed[-1]):
+        if not _sustained(compressed[-1]):
             break
     padded = []
     for fps in spec.filler_fps:
@@ -499,10 +499,10 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
         if progress:
             progress(f"padded to {fps:.0f} frames/s: offered {r.offered_fps:.0f}, lost {r.lost}, "
                      f"cpu {100 * r.cpu_frac:.0f} %")
-        if _failed(padded[-1]) or not _delivered(padded[-1]):
+        if not _sustained(padded[-1]):
             break
-    ok_c = [row["offered_fps"] for row in compressed if not _failed(row) and _delivered(row)]
-    ok_p = [row["offered_fps"] for row in padded if not _failed(row) and _delivered(row)]
+    ok_c = [row["offered_fps"] for row in compressed if _sustained(row)]
+    ok_p = [row["offered_fps"] for row in padded if _sustained(row)]
     return {"compressed": compressed, "padded": padded,
             "max_sustained_compressed_fps": max(ok_c) if ok_c else 0.0,
             "max_sustained_padded_fps": max(ok_p) if ok_p else 0.0,
@@ -512,6 +512,11 @@ def max_rate(spec: SpeedSpec, progress=None) -> dict:
             # the emulator could not deliver the step (more than its 1 Mbit/s bus carries)
             "compressed_bus_limited": any(not _delivered(row) for row in compressed),
             "padded_bus_limited": any(not _delivered(row) for row in padded)}
+
+
+def _sustained(row: dict) -> bool:
+    """A step the firmware kept up with, at the rate asked."""
+    return not _failed(row) and _delivered(row)
 
 
 def _failed(row: dict) -> bool:

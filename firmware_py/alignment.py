@@ -169,15 +169,17 @@ class TransferAlignment:
         corrections (biases, mounting) into the solution before the check trips.
         """
         self._fault(why)
-        self.errors = self._init_errors
-        nav = self.nav
-        self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
+        self._start_again(m, self._init_errors)
 
     def _reanchor(self, m: MasterMeasurement) -> None:
         """Start the filter again from the learned mounting, the other parameters back to their
         start values (firmware_py/reanchor.py says why)."""
         self.reanchors += 1
-        self.errors = replace(self._init_errors, q_ms=self.errors.q_ms)
+        self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms))
+
+    def _start_again(self, m: MasterMeasurement, errors: SensorErrors) -> None:
+        """Coarse alignment on ``m`` at the current position and IMU time, from ``errors``."""
+        self.errors = errors
         nav = self.nav
         self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
 

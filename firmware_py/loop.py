@@ -370,9 +370,7 @@ class Firmware:
                     self._set_mode(now_us, Mode.FINE, "filter reset")
         if self.ta.reanchors != self._last_reanchors:
             self._last_reanchors = self.ta.reanchors
-            # as the configuration writes it (each angle within +-45 deg, heading signed)
-            r, p, h = (math.degrees(a) for a in self.ta.errors.mounting)
-            h = (h + 180.0) % 360.0 - 180.0
+            r, p, h = (math.degrees(a) for a in self.ta.errors.mounting_signed)
             self._event(now_us, f"mounting far from the configured one: filter restarted from the learned "
                                 f"mounting_deg = [{r:.2f}, {p:.2f}, {h:.2f}]")
             if self.modes.mode is Mode.ALIGNED:

@@ -41,13 +41,19 @@ class SensorErrors:
         """(roll, pitch, heading) of the mounting, rad."""
         return q2euler(self.q_ms)
 
+    @property
+    def mounting_signed(self) -> tuple[float, float, float]:
+        """The mounting as the configuration (``mounting_deg``) and the calibration file write it:
+        (roll, pitch, heading), rad, heading in [-pi, pi)."""
+        r, p, h = q2euler(self.q_ms)
+        return (r, p, (h + math.pi) % (2 * math.pi) - math.pi)
+
     def to_calibration(self) -> dict:
         """The persisted subset (keys of firmware_py.calibration.FIELDS).
 
         The accelerometer scale estimate is not in format v1: a warm start re-learns it from its
         prior (adding it would make every stored v1 file "lack" a key)."""
-        r, p, h = q2euler(self.q_ms)
-        return {"mounting": (r, p, (h + math.pi) % (2 * math.pi) - math.pi),
+        return {"mounting": self.mounting_signed,
                 "lever_arm": tuple(self.lever_arm), "gyro_bias": tuple(self.gyro_bias),
                 "accel_bias": tuple(self.accel_bias), "delay": self.delay,
                 "gyro_scale": tuple(self.gyro_scale)}

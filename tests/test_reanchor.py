@@ -82,8 +82,7 @@ def test_the_restart_is_reported_with_the_learned_mounting():
     # the learned mounting is closer to the truth (relative attitude, flexure included) than
     # the configured one the unit started from
     truth = run.truth.relative_att[0]
-    learned = np.array(fw.ta.errors.mounting)
-    learned[2] = (learned[2] + math.pi) % (2 * math.pi) - math.pi
+    learned = np.array(fw.ta.errors.mounting_signed)
     assert np.linalg.norm(learned - truth) < 0.5 * np.linalg.norm(truth)
     assert "mounting_deg = [" in texts[-1]
 
