@@ -49,7 +49,8 @@ _MAX_DEPTH = 30
 # the pieces --pieces times by default (module:Class.method), largest first in a 600 s replay
 PIECES = ("firmware_py.alignment:TransferAlignment._step", "firmware_py.loop:Firmware._emit_output",
           "firmware_py.loop:Firmware._on_tick", "firmware_py.codec:Codec.decode",
-          "firmware_py.alignment:TransferAlignment.on_imu", "firmware_py.judgement:EstimateJudge.judgement",
+          "firmware_py.alignment:TransferAlignment.on_imu", "firmware_py.judgement:EstimateJudge.verdict",
+          "firmware_py.judgement:EstimateJudge.sigma",
           "firmware_py.inbound:ReplayGuard.admit", "firmware_py.inbound:ReplayGuard.accepted",
           "firmware_py.kalman:RobustSageHusa.update", "firmware_py.error_model:ErrorModel.discretize")
 

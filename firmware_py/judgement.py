@@ -12,9 +12,9 @@ sigma + integrity verdict, wired for the loop (issue 13; docs/architecture.md).
 
 The reported sigma and the :class:`~firmware_py.integrity.IntegrityState` are asked per tick
 (the ALIGNED rule), per output and per accuracy frame, but change only when the engine or the
-monitor is fed: :meth:`EstimateJudge.judgement` memoizes them until :meth:`changed` (the loop
-calls it before every call that can change the estimate: an IMU sample, a master set offered to
-the filter; not a position, which the sigma does not depend on; :meth:`start` and
+monitor is fed: :meth:`EstimateJudge.sigma` and :meth:`EstimateJudge.verdict` memoize them
+until :meth:`changed` (the loop calls it before every call that can change the estimate: an
+IMU sample, a master set offered to the filter; not a position, which the sigma does not depend on; :meth:`start` and
 :meth:`on_update` drop the memo themselves), so they are computed once per IMU sample, not 2-3
 times (issue 17). The engine's sigma grows with every sample between two filter steps
 (``TransferAlignment.attitude_sigma``), though P itself changes only at a step, so the numeric
@@ -113,10 +113,6 @@ class EstimateJudge:
                 break
         self._verdict = (ta, ta.kf, ta.fault_count, t, until, st)
         return st
-
-    def judgement(self, ta) -> tuple[tuple[float, float, float], IntegrityState]:
-        """(reported sigma, :class:`IntegrityState`) of the running engine ``ta`` now."""
-        return self.sigma(ta), self.verdict(ta)
 
     def no_estimate(self) -> IntegrityState:
         """The verdict of an output that carries no estimate."""

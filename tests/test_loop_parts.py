@@ -179,29 +179,34 @@ def test_judge_holds_the_engine_back_until_the_grade_is_identified():
     assert fixed.alignment_config().imu == imu_preset("adis16465")
 
 
+def _judged(judge, ta):
+    """(reported sigma, verdict), as the loop asks for them (STERN_ACCURACY, then the flags)."""
+    return judge.sigma(ta), judge.verdict(ta)
+
+
 def test_judge_memo_holds_until_the_estimate_or_the_monitor_changes():
     judge = EstimateJudge(_config("adis16465"))
     ta = _started(judge.alignment_config())
     judge.start(ta)
-    sig, st = judge.judgement(ta)
-    assert judge.judgement(ta)[1] is st                               # asked again: the memo
+    sig, st = _judged(judge, ta)
+    assert _judged(judge, ta)[1] is st                               # asked again: the memo
     assert sig == judge.integrity.sigma(ta) and st.roll_pitch is not Channel.NOT_REPORTED
     for k in range(1, 21):                                            # the engine runs on, unseen ...
         ta.on_imu(1_000_000 + 5_000 * k, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8))
-    assert judge.judgement(ta) == (sig, st)                           # ... until the loop says so
+    assert _judged(judge, ta) == (sig, st)                           # ... until the loop says so
     judge.changed()
-    assert judge.judgement(ta)[0] == judge.integrity.sigma(ta) != sig   # P grew over 0.1 s
+    assert _judged(judge, ta)[0] == judge.integrity.sigma(ta) != sig   # P grew over 0.1 s
     other = _started(judge.alignment_config())                        # a new engine: judged afresh
-    assert judge.judgement(other)[0] == judge.integrity.sigma(other) != judge.integrity.sigma(ta)
+    assert _judged(judge, other)[0] == judge.integrity.sigma(other) != judge.integrity.sigma(ta)
     judge.start(other)
-    assert judge.judgement(other)[0] == judge.integrity.sigma(other)
+    assert _judged(judge, other)[0] == judge.integrity.sigma(other)
 
     class Step:                                                       # the UpdateResult fields read
         nis_vel = nis_att = 1e3
-    st0 = judge.judgement(other)[1]
+    st0 = _judged(judge, other)[1]
     for _ in range(judge.integrity.nis.cfg.window):
         judge.on_update(Step())                                       # every step drops the memo
-    assert not st0.inconsistent and judge.judgement(other)[1].inconsistent
+    assert not st0.inconsistent and _judged(judge, other)[1].inconsistent
     assert judge.no_estimate().roll_pitch is Channel.INVALID and not judge.no_estimate().att_valid
 
 
