@@ -10,13 +10,13 @@ sigma + integrity verdict, wired for the loop (issue 13; docs/architecture.md).
 * the integrity monitor (:class:`firmware_py.integrity.AttitudeIntegrity`): started with each
   engine, fed every filter step.
 
-The reported sigma and the :class:`~firmware_py.integrity.IntegrityState` are asked per tick
-(the ALIGNED rule), per output and per accuracy frame, but change only when the engine or the
-monitor is fed: :meth:`EstimateJudge.sigma` and :meth:`EstimateJudge.verdict` memoize them
-until :meth:`changed` (the loop calls it before every call that can change the estimate: an
-IMU sample, a master set offered to the filter; not a position, which the sigma does not
-depend on; :meth:`start` and :meth:`on_update` drop the memo themselves), so they are computed
-once per IMU sample, not 2-3 times (issue 17). The engine's sigma grows with every sample between two filter steps
+The reported sigma and the :class:`~firmware_py.integrity.IntegrityState` are asked per tick (the
+ALIGNED rule), per output and per accuracy frame, but change only when the engine or the monitor is
+fed: :meth:`EstimateJudge.sigma` and :meth:`EstimateJudge.verdict` memoize them until
+:meth:`changed` (the loop calls it before every call that can change the estimate: an IMU sample, a
+master set offered to the filter; not a position, which the sigma does not depend on; :meth:`start`
+and :meth:`on_update` drop the memo themselves), so they are computed once per IMU sample, not 2-3
+times (issue 17). The engine's sigma grows with every sample between two filter steps
 (``TransferAlignment.attitude_sigma``), though P itself changes only at a step, so the numeric
 sigma is recomputed per sample, and only when an output needs its value (:meth:`sigma`).
 
