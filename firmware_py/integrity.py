@@ -81,6 +81,20 @@ class _StepRecord:
     rotation_var: float = 0.0
 
 
+@dataclass(frozen=True)
+class SigmaBudget:
+    """The parts of the reported sigma (:meth:`AttitudeIntegrity.budget`; docs/consistency.md,
+    "Phase 9"): reported = inflation * sqrt(filter^2 + consider), the tilt term on roll and pitch
+    only, the rotation term on every axis."""
+    filter_sigma: tuple         # (roll, pitch, heading) the filter's own 1-sigma, rad
+    tilt_var: float             # unmodelled accelerometer errors as tilt, rad^2
+    rotation_var: float         # the triads' rotation against the case, rad^2 per axis
+    inflation: float            # the windowed-NIS multiplier, >= 1
+
+    def reported(self) -> tuple[float, float, float]:
+        return consistency.honest_sigma(self.filter_sigma, self.inflation, self.tilt_var, self.rotation_var)
+
+
 def channel_state(sigma_rad: float, limit_deg: float, invalid_deg: float, inconsistent: bool) -> Channel:
     if not math.isfinite(sigma_rad) or math.degrees(sigma_rad) > invalid_deg:
         return Channel.INVALID
@@ -143,6 +157,19 @@ class AttitudeIntegrity:
         sig = ta.attitude_sigma(t_us)
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
+        rec = self._considered(ta)
+        return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var)
+
+    def budget(self, ta, t_us: int | None = None) -> SigmaBudget:
+        """What :meth:`sigma` is made of now (a diagnostic: bench/sigma_budget.py; not per output)."""
+        sig = ta.attitude_sigma(t_us)
+        if not self.enabled or ta.kf is None or self._p0_nabla is None:
+            return SigmaBudget(sig, 0.0, 0.0, 1.0)
+        rec = self._considered(ta)
+        return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation)
+
+    def _considered(self, ta) -> "_StepRecord":
+        """This epoch's record with the consider terms of the engine ``ta`` filled in."""
         rec = self._step_record()
         if rec.consider_kf != id(ta.kf):        # first ask this epoch, or another engine
             n0 = ta.layout.nabla.start
@@ -153,7 +180,7 @@ class AttitudeIntegrity:
                                                               self._p0_nabla, imu.accel_misalign_sigma)
             rec.rotation_var = consistency.case_rotation_variance(imu.gyro_misalign_sigma)
             rec.consider_kf = id(ta.kf)
-        return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var)
+        return rec
 
     def converged(self, ta) -> bool:
         """Are the learned values (biases, mounting, lever arm) worth storing? The filter's *own*

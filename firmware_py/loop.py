@@ -500,6 +500,11 @@ class Firmware:
         """The (roll, pitch, heading) 1-sigma the unit reports now (rad; nan before alignment)."""
         return self._reported_sigma() if self.ta is not None else (math.nan,) * 3
 
+    def sigma_budget(self):
+        """What :meth:`attitude_sigma` is made of now (:class:`firmware_py.integrity.SigmaBudget`;
+        None before alignment): a diagnostic for bench/sigma_budget.py, not part of an output."""
+        return self.judge.integrity.budget(self.ta) if self.ta is not None else None
+
     def _diagnostics(self) -> Diagnostics:
         return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,
                                  self.health, self.codec.stats.lost_total, self.cfg.alignment)
