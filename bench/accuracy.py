@@ -539,7 +539,7 @@ def score_replay(run, frames, cfg, converge_s: float):
     (:func:`consistency_metrics`: per-axis results, NEES, valid and ALIGNED fractions)."""
     from firmware_py.frames import Mode
 
-    t_s, err, sig, valid, modes = _replay_outputs(run, frames, cfg)
+    t_s, err, sig, valid, modes, _ = replay_outputs(run, frames, cfg)
     return consistency_metrics(t_s, err, sig, valid, modes == int(Mode.ALIGNED), converge_s)
 
 
@@ -560,8 +560,10 @@ def run_consistency_job(args: tuple) -> list[ConsistencyResult]:
     return out
 
 
-def _replay_outputs(run, frames, cfg):
-    """(t_s, err (N,3), sigma (N,3), valid, mode) of every STERN output of one replay."""
+def replay_outputs(run, frames, cfg, record=None):
+    """(t_s, err (N,3), sigma (N,3), valid, mode, recorded) of every STERN output of one replay;
+    ``record(fw)``, if given, is called at each output and ``recorded`` lists what it returned
+    (None otherwise; bench/sigma_budget.py records the sigma's parts that way)."""
     from drivers.firmware_host import replay
     from firmware_py.codec import Codec
     from firmware_py.frames import SternOutput
@@ -572,9 +574,12 @@ def _replay_outputs(run, frames, cfg):
     fw = Firmware(cfg, Codec.from_file())
     rx = Receiver(Codec.from_file())
     sigmas: list = []
+    recorded: list | None = [] if record is not None else None
     def sink(t_us, cid, data):
         if isinstance(rx.on_frame(t_us, cid, data), SternOutput):
             sigmas.append(fw.attitude_sigma())     # the sigma the unit reports
+            if recorded is not None:
+                recorded.append(record(fw))
 
     replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
     outs = [o for _, o in rx.outputs]
@@ -582,7 +587,7 @@ def _replay_outputs(run, frames, cfg):
     err = attitude_errors([o.roll for o in outs], [o.pitch for o in outs], [o.heading for o in outs],
                           *run.truth.stern_attitude_at(tov))
     return (tov / 1e6, err, np.array(sigmas, float).reshape(-1, 3),
-            np.array([o.att_valid for o in outs], bool), np.array([int(o.mode) for o in outs]))
+            np.array([o.att_valid for o in outs], bool), np.array([int(o.mode) for o in outs]), recorded)
 
 
 def run_consistency(spec: ConsistencySpec, progress=None) -> tuple[list[ConsistencyResult], float]:

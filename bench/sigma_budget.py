@@ -30,8 +30,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from bench.accuracy import GRADES, consistency_config, simulated_case
+from bench.accuracy import GRADES, consistency_config, replay_outputs, simulated_case
 from bench.common import machine_info, machine_markdown
+from firmware_py.consistency import honest_sigma
 
 AXES = ("roll", "pitch", "heading")
 CHI2_3_MEDIAN = 2.366       # median of a chi-square with 3 degrees of freedom (its mean is 3)
@@ -71,35 +72,17 @@ class BudgetRun:
 
 def budget_job(args: tuple) -> BudgetRun | None:
     scenario, grade, seed, duration_s, converge_s = args
-    from drivers.firmware_host import replay
-    from firmware_py.codec import Codec
-    from firmware_py.frames import SternOutput
-    from firmware_py.loop import Firmware
-    from tools.evaluate import attitude_errors
-    from tools.listen import Receiver
     from tools.sim.scenarios import get_scenario
 
     scn = get_scenario(scenario).with_overrides(duration_s=duration_s, imu_grade=grade,
                                                 sensor_model="widened")
     run, frames, lever = simulated_case(scn, seed)
     cfg = consistency_config("default", lever)
-    fw, rx = Firmware(cfg, Codec.from_file()), Receiver(Codec.from_file())
-    budgets: list = []
-
-    def sink(t_us, cid, data):
-        if isinstance(rx.on_frame(t_us, cid, data), SternOutput):
-            budgets.append(fw.sigma_budget())
-
-    replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
-    outs = [o for _, o in rx.outputs]
-    tov = np.array([o.tov_us for o in outs], dtype=np.int64)
-    if len(tov) == 0:
+    t_s, err, reported, valid, _, budgets = replay_outputs(run, frames, cfg,
+                                                           record=lambda fw: fw.sigma_budget())
+    if len(t_s) == 0:
         return None
-    err = np.asarray(attitude_errors([o.roll for o in outs], [o.pitch for o in outs],
-                                     [o.heading for o in outs], *run.truth.stern_attitude_at(tov)))
-    t_s = tov / 1e6
-    use = (t_s >= t_s[0] + converge_s) & np.array([o.att_valid for o in outs]) \
-        & np.array([b is not None for b in budgets])
+    use = (t_s >= t_s[0] + converge_s) & valid & np.array([b is not None for b in budgets], bool)
     if not np.any(use):
         return None
     b = [budgets[i] for i in np.flatnonzero(use)]
@@ -107,8 +90,8 @@ def budget_job(args: tuple) -> BudgetRun | None:
     tilt = np.array([x.tilt_var for x in b])
     rotv = np.array([x.rotation_var for x in b])
     infl = np.array([x.inflation for x in b])
-    reported = np.array([x.reported() for x in b])
-    without_rot = infl[:, None] * np.sqrt(sf ** 2 + np.column_stack([tilt, tilt, np.zeros_like(tilt)]))
+    reported = reported[use]
+    without_rot = np.array([honest_sigma(x.filter_sigma, x.inflation, x.tilt_var) for x in b])
     e = err[use]
     rot = case_rotation_error(run.gyro_errors.matrix)
     rem = e - rot
