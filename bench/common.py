@@ -36,14 +36,16 @@ def machine_info() -> dict:
         load = os.getloadavg()
     except OSError:
         load = (math.nan,) * 3
+    import firmware_py
     return {"cpu": model, "load_avg": load, "cores": os.cpu_count(), "python": platform.python_version(),
             "numpy": np.__version__, "scipy": scipy.__version__, "python_can": can.__version__,
-            "platform": platform.platform()}
+            "platform": platform.platform(), "build": "compiled" if firmware_py.compiled() else "interpreted"}
 
 
 def machine_markdown(info: dict) -> str:
     return (f"CPU {info['cpu']}, {info['cores']} cores; Python {info['python']}, numpy {info['numpy']}, "
             f"scipy {info['scipy']}, python-can {info['python_can']}; {info['platform']}; "
+            f"{info.get('build', 'interpreted')} build; "
             f"load average at the start {info['load_avg'][0]:.2f} (other work on the machine slows the "
             "figures down)")
 

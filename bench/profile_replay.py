@@ -172,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--piece", action="append", default=[], metavar="MODULE:CLASS.METHOD",
                     help="a piece for --pieces (repeatable; default: the built-in list)")
     args = ap.parse_args(argv)
+    import firmware_py
+    if firmware_py.compiled() and (args.pieces or args.piece):
+        # a compiled class's methods cannot be wrapped, and cProfile sees them as one C call
+        raise SystemExit("--pieces: the compiled build's methods cannot be wrapped; profile the "
+                         "interpreted build (pip install . without SHIPATT_COMPILE)")
 
     from tools.configtool import load
     cfg = load(args.config)

@@ -338,7 +338,8 @@ class LogWriter:
         self.lines_written = 0
         self._unflushed = 0
         self._closed = False
-        self._prefix_t, self._prefix_chan, self._prefix = -1, None, ""
+        self._prefix_t, self._prefix = -1, ""
+        self._prefix_chan: str | None = None
 
     def write(
         self,

@@ -78,11 +78,13 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
     """:func:`replay` over chunks of columns ``(t_us, can_id, data)`` (``drivers.candump_fast``):
     the same calls in the same order, without a frame object per line."""
     on_frame, on_tick = fw.on_frame, fw.on_tick
-    next_tick: int | None = None
+    next_tick = 0
+    gridded = False     # the tick grid is laid from the first frame
     n = 0
     for ts, ids, ds in chunks:
-        if next_tick is None and ts:
+        if not gridded and ts:
             next_tick = tick_grid(ts[0], period_us)
+            gridded = True
         for t, cid, data in zip(ts, ids, ds):
             while t >= next_tick:
                 outs = on_tick(next_tick)
@@ -101,7 +103,7 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
             for k in range(n - n % PROGRESS_EVERY + PROGRESS_EVERY, n + len(ts) + 1, PROGRESS_EVERY):
                 progress(k)
         n += len(ts)
-    if next_tick is not None:  # one last tick flushes pending low-rate outputs
+    if gridded:  # one last tick flushes pending low-rate outputs
         outs = on_tick(next_tick)
         for c, d in outs:
             sink(next_tick, c, d)
@@ -144,7 +146,7 @@ class BusWatch:
 
     def __init__(self) -> None:
         self._seen = (0, 0, 0, 0, 0)
-        self._state = None
+        self._state: str | None = None
 
     def poll(self, fw: Firmware, port, t_us: int) -> None:
         st = getattr(port, "stats", None)

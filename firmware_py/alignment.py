@@ -68,6 +68,7 @@ states; 40 since the accelerometer rotation, +4.6 % replay CPU) ~0.25 ms, ``atti
 from __future__ import annotations
 
 import math
+from typing import Any
 from dataclasses import replace
 
 import numpy as np
@@ -92,7 +93,9 @@ from .thermal import TemperatureTrack
 
 def _fin3(v) -> bool:
     a, b, c = v
-    return (a - a == 0.0) and (b - b == 0.0) and (c - c == 0.0)   # False for NaN and inf
+    # False for NaN and inf; bool(): numpy scalars compare to numpy.bool, which a compiled
+    # build's bool return refuses
+    return bool((a - a == 0.0) and (b - b == 0.0) and (c - c == 0.0))
 
 
 class TransferAlignment:
@@ -127,7 +130,7 @@ class TransferAlignment:
         self._offer_tol_us = (None if cfg.master_period_s is None
                               else int(round(cfg.master_period_s * 1e6)) // 2)
         self.nav: Strapdown | None = None
-        self.kf = None
+        self.kf: Any = None           # a firmware_py.kalman filter once started
         self._started = False
         self.healthy = True
         self.last_fault = ""
@@ -136,8 +139,8 @@ class TransferAlignment:
         self._last_update: UpdateResult | None = None
         # the fed-back parameters (biases, scale/misalignment, lever arm, mounting, delay)
         self.errors = SensorErrors.initial(cfg.lever_arm, cfg.mounting, cfg.delay)
-        self._limits = None
-        self._sigma_cache = None
+        self._limits: np.ndarray | None = None
+        self._sigma_cache: tuple | None = None
         self.offered = False          # the last on_master set passed rule (1) of _due
         self.reanchors = 0            # restarts from a learned mounting (firmware_py/reanchor.py)
         # the bias drift a measured temperature change allows: per step, tempco^2 x track.take()
@@ -174,14 +177,14 @@ class TransferAlignment:
         self._t_imu = int(t_us)
         self._dt_imu = 0.005
         self._t_filter = int(master.tov_us) - int(round(e.delay * 1e6))
-        self._last_tov = None
-        self._prev_tov = None
+        self._last_tov: int | None = None
+        self._prev_tov: int | None = None
         self._offered_tov = int(master.tov_us)
         self._m_dt_us = self._period_us
         self._w = qrot_t(e.q_ms, w_m)                 # stern body rate, until the IMU speaks
         self.hist = SternHistory(self.cfg.history)
         self._wsum = [0.0, 0.0, 0.0]
-        self._cum_prev = None
+        self._cum_prev: tuple | None = None
         fs = self.nav.fn_sum
         self.hist.push(self._t_imu, self.nav.q, self.nav.v, self._w, (0.0, 0.0, 0.0, fs[0], fs[1], fs[2]))
         self._reset_filter()
@@ -206,6 +209,7 @@ class TransferAlignment:
         """Coarse alignment on ``m`` at the current position and IMU time, from ``errors``."""
         self.errors = errors
         nav = self.nav
+        assert nav is not None          # restarts follow a start
         self.thermal.restart()        # the prior covers the bias at today's temperature
         self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
 
@@ -217,7 +221,9 @@ class TransferAlignment:
         # coupling: phi0 = C_ns (mu + theta0) + master error. The initial attitude *is* master x
         # mounting, so phi starts fully correlated with the mounting and flexure errors (the
         # mounting part of phi's variance is there even when mu is not estimated)
-        c_ns = q2dcm(self.nav.q)
+        nav = self.nav
+        assert nav is not None          # the filter starts on a started strapdown
+        c_ns = q2dcm(nav.q)
         p_mu = np.eye(3) * cfg.mounting_sigma ** 2
         p_th = np.eye(3) * cfg.flexure_sigma ** 2
         p_phi = P[L.phi, L.phi] + c_ns @ p_mu @ c_ns.T
@@ -327,8 +333,9 @@ class TransferAlignment:
         # P changes only at a filter step: cache per step (the output loop asks at 100 Hz)
         key = (self._updates, self._faults, id(self.kf))
         if self._sigma_cache is None or self._sigma_cache[0] != key:
-            L = self.layout
-            J = euler_jacobian(self.nav.q)
+            L, nav = self.layout, self.nav
+            assert nav is not None      # a filter runs on a started strapdown
+            J = euler_jacobian(nav.q)
             d = np.diag(J @ self.kf.P[L.phi, L.phi] @ J.T)
             eps2 = float(np.mean(np.diag(self.kf.P)[L.eps]))
             self._sigma_cache = (key, tuple(float(max(x, 0.0)) for x in d), eps2)
@@ -429,6 +436,7 @@ class TransferAlignment:
         if dt <= 0.0:
             return None
         q_s, v_s, w_s, cum = st
+        assert nav is not None          # a history entry comes from a started strapdown
         if not (_fin3(m.vel_enu) and (m.rate_body is None or _fin3(m.rate_body))
                 and _fin3((m.roll, m.pitch, m.heading))):
             self._fault("non-finite master measurement skipped")
@@ -542,6 +550,7 @@ class TransferAlignment:
 
     def _feedback(self, x: np.ndarray, t_eval: int) -> None:
         L, nav = self.layout, self.nav
+        assert nav is not None
         # dv and phi correct the strapdown solution, and the history entries at or after the
         # comparison instant, so the next interpolation sees a consistent solution
         xl = x.tolist()             # floats once (the feeds take float(...) of each element)
@@ -554,9 +563,9 @@ class TransferAlignment:
         self.hist.correct(qc, dvx, dvy, dvz, t_eval)
         # the parameter blocks go into the SensorErrors value (flexure stays in the filter)
         e = self.errors
-        upd = {}
+        upd: dict[str, Any] = {}
         for b, s in L.blocks:
-            if b.feed is not None:
+            if b.feed is not None and b.param is not None:     # a fed block names its field
                 upd[b.param] = b.feed(getattr(e, b.param), xl[s])
         x[self._fed] = 0.0           # dv, phi and the parameter blocks: zeroed, fed back
         self.errors = replace(e, **upd)

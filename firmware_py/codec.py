@@ -57,7 +57,10 @@ def load_database(path: str | None = None) -> "cantools.database.Database":
     if path is None:
         from dbc import path as dbc_path
         path = dbc_path()
-    return cantools.database.load_file(path, strict=True)
+    db = cantools.database.load_file(path, strict=True)
+    if not isinstance(db, cantools.database.can.Database):
+        raise ValueError(f"{path}: not a CAN database")
+    return db
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,7 +317,7 @@ class Codec:
             set_name = self._set_of(name)
             counter = self._tx_counter[set_name]
             self._tx_counter[set_name] = (counter + 1) & e2e.COUNTER_MASK
-        full = {s.name: 0 for s in msg.signals}     # unnamed signals are sent as 0
+        full: dict[str, float] = {s.name: 0 for s in msg.signals}     # unnamed signals are sent as 0
         full.update(signals)
         full["E2E_CRC"] = 0
         full["E2E_COUNTER"] = counter & e2e.COUNTER_MASK

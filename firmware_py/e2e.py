@@ -51,7 +51,7 @@ def data_id_list(base: int) -> tuple[int, ...]:
     return tuple(data_id(base, c) for c in range(COUNTER_MODULO))
 
 
-def frame_crc(frame: bytes, base: int) -> int:
+def frame_crc(frame: bytes | bytearray, base: int) -> int:
     """CRC of an 8-byte frame (byte 0 ignored); the counter is read from byte 1."""
     t = CRC8_H2F_TABLE
     _, b1, b2, b3, b4, b5, b6, b7 = frame

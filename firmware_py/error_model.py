@@ -51,6 +51,7 @@ block (decoupled in F, and the fastest mode) is replaced by its exact closed for
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +71,9 @@ class StateLayout:
                    "accel_rotation": "estimate_accel_rotation", "gyro_gsens": "estimate_gyro_gsens"}
     _BUILD_DEFAULTS = {"estimate_lever_arm": True, "estimate_mounting": True,
                        "estimate_delay": True, "estimate_flexure": True}
+
+    if TYPE_CHECKING:       # one attribute per block, set by name below
+        def __getattr__(self, name: str) -> Any: ...
 
     def __init__(self, switches: dict[str, bool]):
         i = 0

@@ -54,8 +54,8 @@ class ReplayGuard:
         # higher position arriving later continues the set, a lower one starts another
         self._index: dict[int, int] = {codec.ids[n]: k for s in INBOUND_SETS for k, n in enumerate(SETS[s])}
         self._last_index: dict[str, int] = {s: len(SETS[s]) - 1 for s in INBOUND_SETS}
-        self._tov_ids = frozenset(i for i, s in self._set_of.items()
-                                  if any(sig.endswith(TOV_SUFFIX) for sig in SCHEMA[codec.name_of(i)]))
+        self._tov_ids = frozenset(codec.ids[n] for s in INBOUND_SETS for n in SETS[s]
+                                  if any(sig.endswith(TOV_SUFFIX) for sig in SCHEMA[n]))
         self._sets_with_tov = frozenset(self._set_of[i] for i in self._tov_ids)
         self._seen: dict[int, dict[bytes, int]] = {i: {} for i in self._set_of}
         self._fifo: deque[Frame] = deque()

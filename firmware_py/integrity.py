@@ -176,8 +176,10 @@ class AttitudeIntegrity:
             P = ta.kf.P
             # consider magnitudes: the configured (or identified) grade's own misalignment 1-sigmas
             imu = ta.cfg.imu
+            p0 = self._p0_nabla
+            assert p0 is not None       # the callers check it
             rec.tilt_var = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])),
-                                                              self._p0_nabla, imu.accel_misalign_sigma)
+                                                              p0, imu.accel_misalign_sigma)
             rec.rotation_var = consistency.case_rotation_variance(imu.gyro_misalign_sigma)
             rec.consider_kf = id(ta.kf)
         return rec

@@ -189,19 +189,18 @@ class Firmware:
         if result is None:          # accepted, its set not complete yet (most frames)
             self._inbound.accepted(now_us, can_id, data)
             return []
-        kind = type(result)     # exact types: the codec builds these classes, never subclasses
-        if kind is Rejection:
+        if isinstance(result, Rejection):
             if result.reason is Reject.INCOMPLETE:      # an INCOMPLETE rejection still accepted this frame
                 self._inbound.accepted(now_us, can_id, data)
             self._count(result.reason)
             return []
         self._inbound.accepted(now_us, can_id, data)
-        if kind is ImuSample:
+        if isinstance(result, ImuSample):
             return self._on_imu(now_us, result)
-        if kind is MasterNav:
+        if isinstance(result, MasterNav):
             self._on_master(now_us, result)
             return []
-        if kind is MasterPosition:
+        if isinstance(result, MasterPosition):
             self._position = result
             if self.ta is not None:     # the judgement stands: sigma does not depend on the position
                 self.ta.on_position(result.lat, result.lon, result.height)
@@ -458,10 +457,11 @@ class Firmware:
     def _emit_output(self, now_us: int, imu_driven: bool) -> list[tuple[int, bytes]]:
         self.schedule.sent(now_us)
         tov = self.time.now(now_us)
-        if imu_driven and tov - self._last_imu.tov_us > self._max_extrapolation_us:
+        last = self._last_imu           # an IMU-driven output follows an accepted sample
+        if imu_driven and last is not None and tov - last.tov_us > self._max_extrapolation_us:
             # when processing lags (a scheduling hiccup), say when the attitude is really valid
             # rather than extrapolate it far with a rate that no longer holds
-            tov = self._last_imu.tov_us + self._max_extrapolation_us
+            tov = last.tov_us + self._max_extrapolation_us
             self.stats.late_outputs += 1
         self.stats.outputs += 1
         ta = self.ta

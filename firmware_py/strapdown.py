@@ -76,8 +76,8 @@ class Strapdown:
         self.coning = coning
         self.sculling = sculling
         self.rotating_earth = rotating_earth  # False: inertial, flat, for pure-kinematics tests
-        self._pdth = None
-        self._pdv = None
+        self._pdth: tuple[float, float, float] | None = None   # the previous increments (coning, sculling)
+        self._pdv: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._pdt = 0.0
         self.fn_sum = [0.0, 0.0, 0.0]
         self._n_norm = 0

@@ -20,6 +20,11 @@ def vcan_missing_reason(name: str = VCAN) -> str | None:
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("interpreted_only") is not None:
+        import firmware_py
+
+        if firmware_py.compiled():
+            pytest.skip("patches firmware internals, which the compiled build binds at compile time")
     if item.get_closest_marker("socketcan") is not None:
         reason = vcan_missing_reason()
         if reason:

@@ -72,6 +72,7 @@ def test_accuracy_report_and_plot(tmp_path):
     json.dumps(acc.results_json(results))     # finite or None only: valid JSON
 
 
+@pytest.mark.interpreted_only
 def test_stage_grouping_charges_c_calls_to_callers():
     import cProfile
     import pstats

@@ -22,7 +22,8 @@ from tools.sim.harness import (KINDS, CheckingFirmware, checked_frames, hostile_
                                run_firmware, sim_frames)
 
 N_HOSTILE = 100_000
-pytestmark = pytest.mark.slow     # ~10 s for the whole module (one shared fixture)
+# ~10 s for the whole module (one shared fixture); the proxy taps the replay guard
+pytestmark = [pytest.mark.slow, pytest.mark.interpreted_only]
 
 
 @pytest.fixture(scope="module")

@@ -151,6 +151,7 @@ def test_status_flags_report_recent_events_only(ss5):
     assert SternStatus.IMU_OK in flags_at(10.0) and SternStatus.MASTER_OK in flags_at(10.0)
 
 
+@pytest.mark.interpreted_only
 def test_diagnostics_always_encode(ss5):
     # the literal Sage-Husa filter can drive its adapted R negative (its dB is NaN) and a NIS can be
     # NaN after a reset: the diagnostics frames must still encode, without faulting the unit

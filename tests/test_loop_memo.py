@@ -21,6 +21,8 @@ from firmware_py.config import default_config, with_overrides
 from tools.sim.harness import Frame, imu_ids, master_ids, run_firmware, simulate_run
 from tools.sim.transport import inbound_frames
 
+pytestmark = pytest.mark.interpreted_only     # patches Firmware's judgement methods
+
 
 def _reference_sigma(self):
     return self.integrity.sigma(self.ta)

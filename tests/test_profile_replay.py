@@ -21,6 +21,7 @@ def log(tmp_path_factory):
     return str(path), len(frames)
 
 
+@pytest.mark.interpreted_only
 def test_pieces_count_every_call_and_restore_the_classes(log):
     path, n_frames = log
     decode, step = Codec.decode, Firmware._on_tick

@@ -126,6 +126,7 @@ def test_heartbeat_policy_ready_once_watchdog_at_half_interval_status_on_change(
     assert rec.sent[-1]["STOPPING"] == 1
 
 
+@pytest.mark.interpreted_only
 def test_a_stalled_loop_stops_petting_the_watchdog(notify_socket, virtual_channel):
     """run_live in a thread; its firmware's tick blocks on purpose: WATCHDOG=1 stops, then resumes."""
     path, sock = notify_socket

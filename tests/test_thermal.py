@@ -88,6 +88,7 @@ def test_default_follows_the_measured_temperature_and_stays_honest():
     assert res.axes[2].rms_deg < 0.05
 
 
+@pytest.mark.interpreted_only
 def test_ignoring_the_temperature_is_over_confident(monkeypatch):
     monkeypatch.setattr(thermal.TemperatureTrack, "observe", lambda self, temp_c: None)
     [res] = run_consistency_job(CASE)

@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         print(usage())
         return 0
     if argv[0] == "--version":
-        print(f"shipatt {version()}")
+        import firmware_py
+        print(f"shipatt {version()} ({'compiled' if firmware_py.compiled() else 'interpreted'} build)")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
