@@ -4,7 +4,7 @@
 modules of :data:`firmware_py.COMPILED_MODULES` with mypyc (mypy and a C compiler at build time,
 nothing more at run time)::
 
-    pip install mypy wheel && SHIPATT_COMPILE=1 pip install --no-build-isolation .
+    pip install '.[compile]' && SHIPATT_COMPILE=1 pip install --no-build-isolation --force-reinstall --no-deps .
     SHIPATT_COMPILE=1 python setup.py build_ext --inplace      # in a source tree (bench, CI)
 
 The outputs are byte-identical (CI's compiled tier, .ci/compiled-tier, replays the golden logs

@@ -9,6 +9,7 @@ where a class is named). The type check runs here on every build; CI's compiled 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import subprocess
 import sys
@@ -25,7 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_listed_modules_exist_and_type_check(tmp_path):
     files = [ROOT / "firmware_py" / f"{m}.py" for m in COMPILED_MODULES]
     assert all(f.is_file() for f in files), [f.name for f in files if not f.is_file()]
-    pytest.importorskip("mypy", reason="mypy is in the test extra: pip install -e '.[test]'")
+    if importlib.util.find_spec("mypy") is None:
+        if os.environ.get("SHIPATT_EXPECT_COMPILED") == "1":
+            pytest.fail("the compiled tier needs mypy: pip install -e '.[compile]'")
+        pytest.skip("mypy is in the compile extra: pip install -e '.[compile]' (CI's compiled tier runs this)")
     r = subprocess.run([sys.executable, "-m", "mypy", "--config-file", str(ROOT / "pyproject.toml"),
                         "--cache-dir", str(tmp_path / "mypy-cache"), *map(str, files)],
                        capture_output=True, text=True, cwd=ROOT)
