@@ -127,27 +127,38 @@ class Firmware:
 
     # ------------------------------------------------------------------ host interface
 
-    def on_frame(self, now_us: int, can_id: int, data: bytes) -> list[tuple[int, bytes]]:
-        """Handle one received frame; returns the frames to send now. Never raises."""
+    # The two entry points take what a host may hand over (a numpy integer time, a bytearray or
+    # memoryview payload) and make it exact once: the compiled build (setup.py) checks the types
+    # of every internal call, where the interpreted one would have taken them as they came.
+
+    def on_frame(self, now_us, can_id, data) -> list[tuple[int, bytes]]:
+        """Handle one received frame (``now_us``: host time, us; ``can_id``; ``data``: the
+        payload); returns the frames to send now. Never raises."""
         try:
+            t: int = now_us if type(now_us) is int else int(now_us)
+            cid: int = can_id if type(can_id) is int else int(can_id)
+            d: bytes = data if type(data) is bytes else bytes(data)
             # the common case inline (one call fewer per frame): a frame the guard lets through alone
             self.stats.frames += 1
-            self._clock_us = now_us
-            admitted = self._inbound.admit(now_us, can_id, data)
+            self._clock_us = t
+            admitted = self._inbound.admit(t, cid, d)
             if admitted is None:
                 off = self.time.offset_us       # ShipTimeBase.now, inlined
-                return self._decode(now_us, can_id, data, now_us if off is None else now_us - off)
-            return self._on_admitted(now_us, admitted)
+                return self._decode(t, cid, d, t if off is None else t - off)
+            return self._on_admitted(t, admitted)
         except Exception as exc:   # noqa: BLE001 - a unit at sea must keep running; counted, flagged
-            self._internal_error(now_us, exc)
+            self._internal_error(self._clock_us, exc)
             return []
 
-    def on_tick(self, now_us: int) -> list[tuple[int, bytes]]:
-        """Fixed-period housekeeping; returns the frames to send now. Never raises."""
+    def on_tick(self, now_us) -> list[tuple[int, bytes]]:
+        """Fixed-period housekeeping at host time ``now_us`` (us); returns the frames to send
+        now. Never raises."""
+        t = self._clock_us          # if even the time is unusable, the last frame's
         try:
-            return self._on_tick(now_us)
+            t = now_us if type(now_us) is int else int(now_us)
+            return self._on_tick(t)
         except Exception as exc:   # noqa: BLE001
-            self._internal_error(now_us, exc)
+            self._internal_error(t, exc)
             return []
 
     def calibration(self) -> dict | None:

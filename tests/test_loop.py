@@ -169,3 +169,33 @@ def test_diagnostics_always_encode(ss5):
     assert len(diag) == 1
     sig = fw.codec.decode_signals(fw.codec.ids["DIAG_INNOVATION"], diag[0])
     assert sig["R_RATIO_VEL_DB"] < -30 and sig["NIS_ATT"] == 0.0
+
+
+class _OtherHostTypes:
+    """Hands the firmware what other hosts may: numpy integer times and ids, bytearray and
+    memoryview payloads (python-can gives a bytearray; a numpy-built log gives numpy integers)."""
+
+    def __init__(self, fw):
+        self.fw, self.n = fw, 0
+
+    def on_frame(self, t, cid, data):
+        self.n += 1
+        payload = (bytes, bytearray, memoryview)[self.n % 3](data)
+        return self.fw.on_frame(np.int64(t), np.int32(cid) if self.n % 2 else cid, payload)
+
+    def on_tick(self, t):
+        return self.fw.on_tick(np.uint64(t))
+
+
+def test_entry_points_take_what_any_host_hands_over(ss5):
+    # both builds alike: the compiled one checks every internal call's types (setup.py), so the
+    # entry points make them exact; the outputs must be those of plain ints and bytes
+    run, frames = ss5
+    head = frames[: len(frames) // 3]
+    ref_fw, _, ref_sent = run_firmware(head)
+    fw, _, sent = run_firmware(head, wrap=_OtherHostTypes)
+    assert fw.stats.internal_errors == 0 and fw.stats.imu_samples == ref_fw.stats.imu_samples > 0
+    assert sent == ref_sent
+    # and what no host should hand over is counted, never raised
+    assert fw.on_frame("soon", 0x0A0, b"\x00" * 8) == [] and fw.on_tick(None) == []
+    assert fw.stats.internal_errors == 2
