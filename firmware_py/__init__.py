@@ -11,7 +11,7 @@ COMPILED_MODULES = (
 
 
 def compiled() -> bool:
-    """Is this the compiled build? Benchmarks and ``shipatt selftest`` say which build they ran;
+    """Is this the compiled build? Benchmarks and ``shipatt --version`` say which build they ran;
     the outputs are the same (tests/test_golden_replay.py in CI's compiled tier)."""
     from importlib.util import find_spec
 

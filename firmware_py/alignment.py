@@ -68,8 +68,8 @@ states; 40 since the accelerometer rotation, +4.6 % replay CPU) ~0.25 ms, ``atti
 from __future__ import annotations
 
 import math
-from typing import Any
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 

@@ -51,8 +51,8 @@ block (decoupled in F, and the fastest mode) is replaced by its exact closed for
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
