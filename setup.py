@@ -25,7 +25,13 @@ def _extensions():
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from firmware_py import COMPILED_MODULES
 
-    return mypycify([os.path.join("firmware_py", f"{m}.py") for m in COMPILED_MODULES], opt_level="3")
+    exts = mypycify([os.path.join("firmware_py", f"{m}.py") for m in COMPILED_MODULES], opt_level="3")
+    for ext in exts:
+        # IEEE arithmetic exactly as the interpreter does it: no fused multiply-add (gcc fuses by
+        # default where the CPU has it, e.g. on the ARM of a ship's computer), so the compiled
+        # build's outputs stay byte-identical to the interpreted ones on every platform
+        ext.extra_compile_args = list(ext.extra_compile_args or []) + ["-ffp-contract=off"]
+    return exts
 
 
 setup(ext_modules=_extensions())
