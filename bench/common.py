@@ -39,7 +39,7 @@ def machine_info() -> dict:
     import firmware_py
     return {"cpu": model, "load_avg": load, "cores": os.cpu_count(), "python": platform.python_version(),
             "numpy": np.__version__, "scipy": scipy.__version__, "python_can": can.__version__,
-            "platform": platform.platform(), "build": "compiled" if firmware_py.compiled() else "interpreted"}
+            "platform": platform.platform(), "build": firmware_py.build_name()}
 
 
 def machine_markdown(info: dict) -> str:

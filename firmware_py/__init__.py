@@ -17,3 +17,9 @@ def compiled() -> bool:
 
     spec = find_spec(f"{__name__}.loop")    # one of COMPILED_MODULES; found, not imported
     return spec is not None and spec.origin is not None and not spec.origin.endswith(".py")
+
+
+def build_name() -> str:
+    """``"compiled"`` or ``"interpreted"``: the build as ``shipatt --version`` and the benchmarks
+    name it."""
+    return "compiled" if compiled() else "interpreted"

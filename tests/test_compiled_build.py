@@ -50,4 +50,5 @@ def test_version_names_the_build():
     r = subprocess.run([sys.executable, "-m", "tools.cli", "--version"], capture_output=True, text=True,
                        cwd=ROOT)
     kind = "compiled" if firmware_py.compiled() else "interpreted"
+    assert firmware_py.build_name() == kind
     assert r.returncode == 0 and r.stdout.strip().endswith(f"({kind} build)"), r.stdout + r.stderr

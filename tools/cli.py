@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if argv[0] == "--version":
         import firmware_py
-        print(f"shipatt {version()} ({'compiled' if firmware_py.compiled() else 'interpreted'} build)")
+        print(f"shipatt {version()} ({firmware_py.build_name()} build)")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
