@@ -118,6 +118,7 @@ class N2kOutput:
         if not self._started:
             self.on_tick(t_us)
         self._send(t_us, self.node.on_solution(t_us, sol))
+        self._persist()     # the node ticks itself here: a claim can settle on a solution
 
     def _persist(self) -> None:
         node = self.node

@@ -269,6 +269,18 @@ def test_cantools_decodes_our_frames_with_the_dbc_also_after_a_move():
     assert na["ROLL"] == "NotAvailable"
 
 
+def test_a_claim_that_settles_on_a_solution_is_saved_at_once(tmp_path):
+    # the node ticks itself on every solution, so its claim can settle there, between two polls;
+    # a unit stopped before the next poll must not lose the address it claimed
+    path = str(tmp_path / "n2k.json")
+    out = N2kOutput(N2kNode(NodeConfig(OUR_NAME)), LogTransport(str(tmp_path / "n2k.log")), path)
+    out.on_tick(0)
+    out.on_solution(CLAIM_SETTLE_US, sol())
+    assert out.node.state is ClaimState.CLAIMED
+    assert load_address(path) == (35, None)
+    out.close()
+
+
 def test_the_claimed_address_persists_across_restarts(tmp_path):
     path = str(tmp_path / "n2k.json")
     log = str(tmp_path / "n2k.log")
