@@ -1,7 +1,7 @@
 """Two source trees measured alternately in one run: whole-process replay and the live loop.
 
     python -m bench.side_by_side BASE_TREE NEW_TREE --log LOG [--repeats 3] [--live-seconds 20]
-        [--live-repeats 2] [--rate] [-o RESULTS.json]
+        [--live-repeats 2] [--rate] [--process-seconds 60] [--process-repeats 3] [-o RESULTS.json]
 
 On a shared machine the load changes from minute to minute, so a figure is only comparable with
 one taken right beside it: each repeat runs the base tree, then the new tree (each with its own
@@ -9,7 +9,9 @@ one taken right beside it: each repeat runs the base tree, then the new tree (ea
 average with every figure. Replay: ``shipatt replay LOG`` as a child process, wall time and the
 child's user+system CPU time (``resource.getrusage``), peak RSS, and whether the two output logs
 are byte-identical. Live: :func:`bench.speed.live_loop` (and with ``--rate`` :func:`bench.speed.max_rate`)
-of each tree in a child process, one run per repeat.
+of each tree in a child process, one run per repeat. Process: :func:`bench.live_process.run`, the
+tree's ``shipatt run`` alone in its process fed by this tree's ``shipatt emulate`` (the CPU of the
+whole firmware process, as a unit runs it), one run per tree and repeat.
 """
 from __future__ import annotations
 
@@ -110,6 +112,29 @@ def live_pair(trees: dict[str, Path], live_s: float, repeats: int, rate: bool) -
     return rows
 
 
+def process_pair(trees: dict[str, Path], seconds: float, repeats: int) -> list[dict]:
+    from bench.live_process import HarnessError, run
+    rows = []
+    for rep in range(repeats):
+        for name, tree in trees.items():
+            load = _load()
+            try:
+                r = run(tree, seconds)
+            except HarnessError as exc:
+                raise SystemExit(str(exc)) from None
+            r["path"] = r.pop("tree")
+            rows.append({"repeat": rep + 1, "tree": name, "load": load, "load_after": _load(), **r})
+            print(f"process {rep + 1} {name}: firmware process {100 * r['cpu_frac']:.2f} % of a core, "
+                  f"p99 latency {_p99(r)} us, lost {r.get('lost', '?')} (load {load:.2f})", flush=True)
+    return rows
+
+
+def _p99(row: dict) -> str:
+    """p99 IMU-to-attitude latency of a process run, us ('–' for results taken before it was measured)."""
+    la = row.get("latency_us")
+    return "–" if not la or not la.get("n") else f"{la['p99']:.0f}"
+
+
 def _median(xs):
     xs = sorted(xs)
     n = len(xs)
@@ -183,6 +208,23 @@ def report_markdown(result: dict, command: str, machine: str, ship_s: float | No
                          f"{rt['max_sustained_padded_fps']:.0f}{'' if rt['padded_limit_reached'] else ' (no loss at the top step)'} | "
                          f"{r['load']:.1f} |")
         L.append("")
+    pc = result.get("process")
+    if pc:
+        L.append("### Live loop, the firmware process alone (`bench.live_process`: `shipatt run` of each tree fed "
+                 "by `shipatt emulate` in another process, udp_multicast in a private network namespace)\n")
+        L.append("| pair | base CPU % | new CPU % | base / new latency p99 us | base lost | new lost | load |")
+        L.append("|---|---|---|---|---|---|---|")
+        pairs = {}
+        for r in pc:
+            pairs.setdefault(r["repeat"], {})[r["tree"]] = r
+        for k, pr in sorted(pairs.items()):
+            b, n = pr["base"], pr["new"]
+            L.append(f"| {k} | {100 * b['cpu_frac']:.2f} | {100 * n['cpu_frac']:.2f} | {_p99(b)} / {_p99(n)} | "
+                     f"{b.get('lost', '?')} | {n.get('lost', '?')} | {b['load']:.1f} / {n['load']:.1f} |")
+        med = {t: _median([r["cpu_frac"] for r in pc if r["tree"] == t]) for t in ("base", "new")}
+        L.append(f"| **median** | **{100 * med['base']:.2f}** | **{100 * med['new']:.2f}** | | | | |")
+        L.append(f"\nbase/new: {med['base'] / med['new']:.2f}x less CPU for the whole firmware process (target "
+                 f"{100 * TARGETS['live_cpu_frac']:.0f} % of one core).\n")
     return "\n".join(L)
 
 
@@ -198,6 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live-seconds", type=float, default=0.0, help="live run length, s (0: no live runs)")
     ap.add_argument("--live-repeats", type=int, default=2, help="live pairs (default 2)")
     ap.add_argument("--rate", action="store_true", help="also the highest sustained frame rate (first live pair)")
+    ap.add_argument("--process-seconds", type=float, default=0.0,
+                    help="window of the firmware-process-alone runs, s (0: none; bench.live_process)")
+    ap.add_argument("--process-repeats", type=int, default=3, help="firmware-process pairs (default 3)")
     ap.add_argument("-o", "--output", help="JSON file for every figure")
     ap.add_argument("--markdown", help="markdown file whose speed-side-by-side section is rewritten "
                                        "(e.g. BENCHMARKS.md)")
@@ -223,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
             result["replay"] = replay_pair(trees, os.path.abspath(args.log), args.repeats, Path(tmp))
     if args.live_seconds > 0:
         result["live"] = live_pair(trees, args.live_seconds, args.live_repeats, args.rate)
+    if args.process_seconds > 0:
+        result["process"] = process_pair(trees, args.process_seconds, args.process_repeats)
     result["machine"] = machine_markdown(info)
     result["command"] = "python -m bench.side_by_side " + " ".join(argv if argv is not None else sys.argv[1:])
     result["ship_s"] = log_span_s(args.log) if args.log else None

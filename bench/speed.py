@@ -11,6 +11,10 @@ emulator send of the newest IMU frame -> receiver arrival of the attitude frame 
 perf_counter clock). The three threads share one interpreter lock, so the figures include the
 contention an in-process emulator adds (a real unit runs the firmware alone).
 
+Firmware process alone: :mod:`bench.live_process`, ``shipatt run`` in a process of its own fed by
+``shipatt emulate`` in another (udp_multicast in a private network namespace), the CPU of the whole
+process: what the service costs a unit. The live CPU target is judged on it where it can run.
+
 Max rate: the same stream time-compressed by a factor k (the firmware's ship clock runs k times
 faster, so every frame is fully processed: k x the mechanization and filter work), and separately
 the real-rate stream padded with foreign-id frames up to a target bus load (frames the port must
@@ -64,6 +68,9 @@ class SpeedSpec:
     repeats: int = 5
     live_s: float = 60.0
     live_repeats: int = 3
+    process_s: float = 60.0          # the firmware process alone (bench.live_process); 0: not run
+    process_repeats: int = 3
+    process_settle_s: float = 10.0
     step_s: float = 4.0
     scales: tuple = (1, 2, 3, 4, 5, 6, 8, 10, 12)
     filler_fps: tuple = (1000.0, 2000.0, 4000.0, 6000.0, 8000.0)
@@ -71,8 +78,8 @@ class SpeedSpec:
 
     @classmethod
     def quick(cls) -> "SpeedSpec":
-        return cls(replay_s=4.0, repeats=2, live_s=1.5, live_repeats=1, step_s=1.0, scales=(1, 3),
-                   filler_fps=(2000.0,))
+        return cls(replay_s=4.0, repeats=2, live_s=1.5, live_repeats=1, process_s=2.0, process_repeats=1,
+                   process_settle_s=1.0, step_s=1.0, scales=(1, 3), filler_fps=(2000.0,))
 
 
 def _variant_name(f: str, ext: bool) -> str:
@@ -476,6 +483,33 @@ def _live_summary(runs: list[LiveResult]) -> dict:
             "crashes": [r.crashed for r in runs if r.crashed]}
 
 
+def process_alone(spec: SpeedSpec, progress=None) -> dict:
+    """``shipatt run`` alone in its process, fed from another (bench.live_process); skipped, with the
+    reason, where no private network namespace can be made."""
+    from bench.live_process import HarnessError, run
+    from drivers.netns import netns_unavailable_reason
+    from pathlib import Path
+    if spec.process_s <= 0:
+        return {"runs": [], "skipped": "not asked (process_s = 0)"}
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        return {"runs": [], "skipped": f"no private network namespace: {reason}"}
+    runs = []
+    for i in range(spec.process_repeats):
+        try:
+            runs.append(run(Path(__file__).resolve().parent.parent, spec.process_s, spec.process_settle_s))
+        except HarnessError as exc:
+            return {"runs": runs, "skipped": str(exc)}
+        if progress:
+            progress(f"firmware process alone {i + 1}/{spec.process_repeats}: cpu {100 * runs[-1]['cpu_frac']:.2f} %")
+    return {"runs": runs, "skipped": None,
+            "summary": {"cpu_frac": spread(r["cpu_frac"] for r in runs).to_dict(),
+                        "latency_p50_us": spread(r["latency_us"]["p50"] for r in runs).to_dict(),
+                        "latency_p99_us": spread(r["latency_us"]["p99"] for r in runs).to_dict(),
+                        "latency_max_us": spread(r["latency_us"]["max"] for r in runs).to_dict(),
+                        "lost": spread(r.get("lost", math.nan) for r in runs).to_dict()}}
+
+
 def max_rate(spec: SpeedSpec, progress=None) -> dict:
     longest = spec.step_s * max(spec.scales) + 2.0
     scn, run = sim_run(longest, seed=3)
@@ -542,6 +576,7 @@ def run_all(spec: SpeedSpec, progress=None) -> dict:
     t0 = time.perf_counter()
     out = {"replay": replay_throughput(spec, progress)}
     out["live"] = live_loop(spec, progress)
+    out["process"] = process_alone(spec, progress)
     out["rate"] = max_rate(spec, progress)
     out["wall_s"] = time.perf_counter() - t0
     out["spec"] = spec.__dict__
@@ -586,8 +621,16 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
     L.append(f"| replay >= {tx:.0f}x real time | {x:.0f}x | "
              f"{_verdict(x >= tx, '' if x >= tx else f'short by {100 * (1 - x / tx):.0f} %: needs {tx / x:.2f}x faster')} |")
     ls = lv["summary"]
-    cpu = ls["cpu_frac"]["median"]
-    L.append(f"| live CPU <= {100 * tc:.0f} % of one core | {100 * cpu:.1f} % | "
+    thread_cpu = ls["cpu_frac"]["median"]
+    pc = res.get("process") or {}
+    if pc.get("runs"):
+        cpu = pc["summary"]["cpu_frac"]["median"]
+        what = (f"{100 * cpu:.1f} % (the firmware process alone; the co-simulated firmware thread "
+                f"{100 * thread_cpu:.1f} %)")
+    else:
+        cpu = thread_cpu
+        what = f"{100 * cpu:.1f} % (co-simulated firmware thread; process alone not run: {pc.get('skipped')})"
+    L.append(f"| live CPU <= {100 * tc:.0f} % of one core | {what} | "
              f"{_verdict(cpu <= tc, '' if cpu <= tc else f'over by {100 * (cpu - tc):.1f} points')} |")
     p99 = ls["latency_p99_us"]["median"] / 1e3
     L.append(f"| p99 latency <= {tl:g} ms | {p99:.2f} ms | "
@@ -665,6 +708,28 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
              f"the bus (the receiver reads the stamped frames every {RX_BATCH_S * 1e3:.0f} ms, so that waking it "
              "is not charged to the firmware), matched to the newest IMU frame sent before the attitude frame "
              "(unambiguous while it stays below the 5 ms IMU period).\n")
+
+    if pc.get("runs"):
+        runs = pc["runs"]
+        L.append(f"### Live loop, the firmware process alone ({spec.process_s:.0f} s x {len(runs)} runs, "
+                 "`bench.live_process`)\n")
+        L.append("`shipatt run` with the default configuration alone in its process, fed by `shipatt emulate` "
+                 "in another over udp_multicast (a private network namespace); CPU of the whole process, every "
+                 f"thread, user + system, over the window, {spec.process_settle_s:.0f} s after the first frame. "
+                 "This is what the service costs a unit. udp_multicast echoes the unit's own ~330 frames/s back "
+                 "to it (read and dropped), which SocketCAN does not: an upper bound for a ship's bus.\n")
+        L.append("| figure | median [min–max] over runs |")
+        L.append("|---|---|")
+        ps = pc["summary"]
+        L.append(f"| firmware process CPU, % of one core | {_sp(ps['cpu_frac'], 2, 100.0)} |")
+        L.append(f"| IMU frame -> attitude frame (kernel stamps at a listener), p50 us | {_sp(ps['latency_p50_us'], 0)} |")
+        L.append(f"| ... p99 us | {_sp(ps['latency_p99_us'], 0)} |")
+        L.append(f"| ... max us | {_sp(ps['latency_max_us'], 0)} |")
+        L.append(f"| frames lost (emulator sent - firmware received) | {_sp(pc['summary']['lost'], 0)} |")
+        L.append(f"| overruns at stop | {', '.join(str(r['firmware'].get('overruns', '?')) for r in runs)} |")
+        L.append("")
+    elif pc.get("skipped"):
+        L.append(f"Firmware process alone: not measured ({pc['skipped']}).\n")
 
     L.append(f"### Highest inbound frame rate (steps of {spec.step_s:.0f} s, receive queue {RX_QUEUE_FRAMES} frames; "
              "a frame that finds it full is lost)\n")

@@ -120,8 +120,8 @@ def test_emulator_pacer_keeps_schedule_and_drains_a_backlog_at_the_bus_rate():
 
 @pytest.mark.slow
 def test_speed_quick_runs_end_to_end(tmp_path):
-    spec = speed.SpeedSpec(replay_s=3.0, repeats=1, live_s=1.0, live_repeats=1, step_s=0.6, scales=(2,),
-                           filler_fps=(1500.0,))
+    spec = speed.SpeedSpec(replay_s=3.0, repeats=1, live_s=1.0, live_repeats=1, process_s=1.0, process_repeats=1,
+                           process_settle_s=0.5, step_s=0.6, scales=(2,), filler_fps=(1500.0,))
     res = speed.run_all(spec)
     rp = res["replay"]
     assert set(rp["variants"]) == {"robust+ext", "paper+ext", "kf+ext", "robust"}
@@ -137,8 +137,12 @@ def test_speed_quick_runs_end_to_end(tmp_path):
     # x2 compression doubles the ~870 frames/s of the real stream; padding tops it up to the target
     assert 1500 < rows[0]["offered_fps"] < 2000
     assert rows[1]["offered_fps"] == pytest.approx(1500.0, rel=0.1)
+    pc = res["process"]
+    if pc["skipped"] is None:       # the firmware process alone (needs a private network namespace)
+        assert len(pc["runs"]) == 1 and 0.0 < pc["runs"][0]["cpu_frac"] < 1.0
     md = speed.report_markdown(spec, res, "shipatt bench speed --test", "test machine")
     assert "### Targets" in md and "| robust+ext |" in md
+    assert ("the firmware process alone" in md) == (pc["skipped"] is None)
     assert np.isfinite(res["wall_s"])
 
 
