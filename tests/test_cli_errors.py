@@ -341,3 +341,23 @@ def test_run_alone_on_the_virtual_bus_says_so():
     r = shipatt("run", "--interface", "virtual", "--duration", "0.3", "--quiet")
     assert r.returncode == 0, r.stderr
     assert "virtual bus is in-process only" in r.stderr
+
+
+def test_the_cli_gives_numpy_one_blas_thread_unless_told_otherwise():
+    """tools/cli.py: one BLAS thread per process (the firmware's matrices are small; parallel work
+    runs in processes). numpy reads the setting when it loads, so the CLI sets it first."""
+    from tools import cli
+    code = ("import os; from tools import cli; cli.main(['--version']); import numpy; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))")
+    root = Path(__file__).resolve().parent.parent
+    env = {k: v for k, v in os.environ.items() if k not in cli.BLAS_THREAD_VARS}
+
+    def threads(extra: dict) -> list[str]:
+        res = subprocess.run([sys.executable, "-c", code], env={**env, **extra}, cwd=root,
+                             capture_output=True, text=True, check=True)
+        return res.stdout.split()[-2:]
+
+    assert threads({}) == ["1", "1"]                 # the loop's thread, no BLAS pool beside it
+    if (os.cpu_count() or 1) > 1:                    # a user's own setting is kept (and is a pool)
+        value, n = threads({"OPENBLAS_NUM_THREADS": "2"})
+        assert value == "2" and int(n) == 2

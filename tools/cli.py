@@ -7,7 +7,16 @@ when their subcommand runs, so ``shipatt --help`` is instant and a broken option
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+# One BLAS thread per process, unless the user set otherwise. The firmware's matrices are at most
+# 40 x 40, where a BLAS thread pool only adds hand-overs (OpenBLAS's worker spins after each call
+# it shares: ~0.1 s of CPU beside the loop in a 600 s replay here, none of the loop's own time),
+# and where work is parallel it is parallel across processes (Dask workers, benchmark jobs), which
+# a pool in every process would oversubscribe.
+# Read once, when numpy loads: set before any subcommand imports it.
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("tools.demo:main", "simulated ship, emulators, firmware and receiver on a virtual bus; accuracy summary"),
@@ -64,7 +73,13 @@ def user_error(exc: BaseException) -> str | None:
     return None
 
 
+def one_blas_thread() -> None:
+    for var in BLAS_THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: list[str] | None = None) -> int:
+    one_blas_thread()
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv:
         print(usage(), file=sys.stderr)
