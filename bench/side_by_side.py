@@ -129,6 +129,14 @@ def process_pair(trees: dict[str, Path], seconds: float, repeats: int) -> list[d
     return rows
 
 
+def _pairs(rows: list[dict]) -> list[tuple[int, dict, dict]]:
+    """(repeat, base row, new row) of each pair, in order."""
+    pairs: dict[int, dict] = {}
+    for r in rows:
+        pairs.setdefault(r["repeat"], {})[r["tree"]] = r
+    return [(k, pr["base"], pr["new"]) for k, pr in sorted(pairs.items())]
+
+
 def _p99(row: dict) -> str:
     """p99 IMU-to-attitude latency of a process run, us ('–' for results taken before it was measured)."""
     la = row.get("latency_us")
@@ -153,11 +161,7 @@ def report_markdown(result: dict, command: str, machine: str, ship_s: float | No
                  "### Whole-process replay (`shipatt replay`)\n")
         L.append("| pair | base wall s | base CPU s | base RSS MB | new wall s | new CPU s | new RSS MB | outputs | load |")
         L.append("|---|---|---|---|---|---|---|---|---|")
-        pairs = {}
-        for r in rp:
-            pairs.setdefault(r["repeat"], {})[r["tree"]] = r
-        for k, pr in sorted(pairs.items()):
-            b, n = pr["base"], pr["new"]
+        for k, b, n in _pairs(rp):
             L.append(f"| {k} | {b['wall_s']:.2f} | {b['cpu_s']:.2f} | {b['rss_mb']:.1f} | {n['wall_s']:.2f} | "
                      f"{n['cpu_s']:.2f} | {n['rss_mb']:.1f} | {'identical' if n['outputs_identical'] else '**differ**'} | "
                      f"{b['load']:.1f} / {n['load']:.1f} |")
@@ -214,11 +218,7 @@ def report_markdown(result: dict, command: str, machine: str, ship_s: float | No
                  "by `shipatt emulate` in another process, udp_multicast in a private network namespace)\n")
         L.append("| pair | base CPU % | new CPU % | base / new latency p99 us | base lost | new lost | load |")
         L.append("|---|---|---|---|---|---|---|")
-        pairs = {}
-        for r in pc:
-            pairs.setdefault(r["repeat"], {})[r["tree"]] = r
-        for k, pr in sorted(pairs.items()):
-            b, n = pr["base"], pr["new"]
+        for k, b, n in _pairs(pc):
             L.append(f"| {k} | {100 * b['cpu_frac']:.2f} | {100 * n['cpu_frac']:.2f} | {_p99(b)} / {_p99(n)} | "
                      f"{b.get('lost', '?')} | {n.get('lost', '?')} | {b['load']:.1f} / {n['load']:.1f} |")
         med = {t: _median([r["cpu_frac"] for r in pc if r["tree"] == t]) for t in ("base", "new")}

@@ -70,3 +70,22 @@ def test_the_firmware_process_alone_receives_everything_and_is_measured():
     # the listener matched attitude frames to the IMU frames that drove them: after them, never before
     la = r["latency_us"]
     assert la["n"] > 50 and la["p50"] > 0.0
+
+
+def test_side_by_side_renders_each_process_pair_and_the_ratio():
+    from bench.side_by_side import report_markdown
+
+    def row(rep, tree, cpu, p99=None):
+        r = {"repeat": rep, "tree": tree, "cpu_frac": cpu, "load": 0.1, "lost": 0}
+        if p99 is not None:
+            r["latency_us"] = {"p50": p99 / 2, "p99": p99, "max": p99, "n": 10}
+        return r
+
+    result = {"started": "2026-12-24 04:00 UTC", "commits": {"base": "aaa", "new": "bbb"},
+              "process": [row(1, "base", 0.05, 200.0), row(1, "new", 0.04, 150.0),
+                          row(2, "new", 0.04), row(2, "base", 0.06)]}    # a result from before the latency
+    md = report_markdown(result, "python -m bench.side_by_side A B --process-seconds 60", "test machine", None)
+    assert "| 1 | 5.00 | 4.00 | 200 / 150 | 0 | 0 | 0.1 / 0.1 |" in md
+    assert "| 2 | 6.00 | 4.00 | – / – | 0 | 0 | 0.1 / 0.1 |" in md
+    assert "| **median** | **5.50** | **4.00** |" in md
+    assert "base/new: 1.38x less CPU for the whole firmware process" in md
