@@ -81,6 +81,17 @@ def spread(values: Iterable[float]) -> Spread:
     return Spread(float(np.median(v)), float(np.min(v)), float(np.max(v)), len(v))
 
 
+def output_latencies_us(send_ns: np.ndarray, recv_ns: np.ndarray) -> np.ndarray:
+    """Attitude arrival minus the newest IMU frame sent before it, in us (both in ns on one clock;
+    unambiguous while the latency stays below the IMU period)."""
+    if len(send_ns) == 0 or len(recv_ns) == 0:
+        return np.array([])
+    send_ns = np.sort(send_ns)
+    j = np.searchsorted(send_ns, recv_ns, side="right") - 1
+    ok = j >= 0
+    return (recv_ns[ok] - send_ns[j[ok]]) / 1e3
+
+
 def percentiles(values: Sequence[float], ps=(50, 99)) -> dict:
     v = np.asarray(values, dtype=float)
     if len(v) == 0:

@@ -123,13 +123,12 @@ def latencies_us(imu_ns: list[int], att_ns: list[int]) -> dict:
     """Percentiles of attitude arrival minus the newest IMU frame's arrival before it, us (as
     bench.speed matches them; unambiguous while below the 5 ms IMU period)."""
     import numpy as np
-    from bench.common import percentiles
-    from bench.speed import _latencies
+    from bench.common import output_latencies_us, percentiles
     att = np.array(att_ns, dtype=np.int64)
     imu = np.array(imu_ns, dtype=np.int64)
     if len(imu):
         att = att[att >= imu.min()]   # an attitude frame from before the first IMU frame recorded
-    return percentiles(_latencies(imu, att), ps=(50, 99))
+    return percentiles(output_latencies_us(imu, att), ps=(50, 99))
 
 
 def _drain(stream, sink: list[str]) -> threading.Thread:

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.common import Frame, percentiles, spread
+from bench.common import Frame, output_latencies_us, percentiles, spread
 from drivers.bus import MAX_CLASSIC_BITRATE
 
 SCENARIO = "ship-ss5"
@@ -427,7 +427,7 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
         recv = recv[(recv >= first_ns) & (recv <= last_ns)]
     else:
         recv = recv[:0]
-    lat = _latencies(np.array(imu_send_ns, dtype=np.int64), recv)
+    lat = output_latencies_us(np.array(imu_send_ns, dtype=np.int64), recv)
     return LiveResult(
         # every frame on the bus must come out of the bounded queue (own ids used, foreign ids dropped)
         wall_s=wall, sent=emu["sent"], processed=port.stats.rx + port.stats.rx_filtered,
@@ -442,16 +442,6 @@ def live_session(run, seed: int, cfg, duration_s: float, scale: float = 1.0, fil
                "frame_errors": {k.name: v for k, v in fw.stats.frame_errors.items() if v},
                "firmware_frames": fw.stats.frames, "port_rx": port.stats.rx,
                "port_rx_filtered": port.stats.rx_filtered, "ticks_per_s": stats.ticks / wall})
-
-
-def _latencies(send_ns: np.ndarray, recv_ns: np.ndarray) -> np.ndarray:
-    """Attitude arrival minus the newest IMU frame sent before it, in us."""
-    if len(send_ns) == 0 or len(recv_ns) == 0:
-        return np.array([])
-    send_ns = np.sort(send_ns)
-    j = np.searchsorted(send_ns, recv_ns, side="right") - 1
-    ok = j >= 0
-    return (recv_ns[ok] - send_ns[j[ok]]) / 1e3
 
 
 def live_loop(spec: SpeedSpec, progress=None) -> dict:
