@@ -15,8 +15,8 @@ trees get the same traffic.
 
 The figure is the firmware process's CPU time (every thread, user + system, ``/proc/PID/stat``;
 clock ticks of 10 ms, 0.02 % of a 60 s window) over ``seconds`` of wall time, starting
-``settle`` s after the first frame was seen on the bus (start-up and the first filter steps out of
-it). The harness reads two counters around the window; its listener (another process than the
+``settle`` s after the emulator's first IMU frame was seen on the bus (start-up and the first
+filter steps out of it). The harness reads two counters around the window; its listener (another process than the
 firmware's) stamps the IMU and attitude frames for the latency.
 
 What this bus costs that a ship's SocketCAN does not, so the figure is an upper bound for it:
@@ -47,6 +47,9 @@ STOP_TIMEOUT_S = 20.0
 IMU_MESSAGES = ("IMU_GYRO", "IMU_ACCEL", "IMU_TIME")
 ATTITUDE_MESSAGE = "STERN_ATTITUDE"
 EMULATOR_MARGIN_S = 3.0          # the emulator sends this long past the window
+# the emulator's first frame leaves this long after its bus is open (it simulates the scenario
+# first): the firmware, started first, has its bus open by then, so no frame is sent before it listens
+EMULATOR_LEAD_S = 3.0
 RESULT_PREFIX = "RESULT "
 _HERE = Path(__file__).resolve().parent.parent     # the tree whose emulator sends
 _UTIME = 11          # utime, then stime: fields 14 and 15 of proc(5), counted after the ")"
@@ -69,7 +72,7 @@ def process_cpu_s(pid: int) -> float:
 
 
 class Listener:
-    """A passive node on the bus: when the first frame came, and the kernel's receive stamps of the
+    """A passive node on the bus: when the emulator's first IMU frame came, and the kernel's receive stamps of the
     IMU frames and the attitude frames inside the measured window (the latency, :func:`latencies`).
 
     Its socket gets every frame at the same kernel moment as the firmware's, so an attitude stamp
@@ -99,7 +102,8 @@ class Listener:
             m = recv(0.2)
             if m is None:
                 continue
-            if not self.first_frame.is_set():
+            # the emulator's stream, not the firmware's own status frames, which start first
+            if not self.first_frame.is_set() and m.arbitration_id in imu_ids:
                 self.first_mono = time.monotonic()
                 self.first_frame.set()
             if self.recording and not m.is_extended_id:
@@ -162,7 +166,7 @@ def measure(tree: Path, seconds: float, settle_s: float = SETTLE_S, seed: int = 
                           stderr=subprocess.PIPE, text=True)
     emu = subprocess.Popen([sys.executable, "-m", "tools.cli", "emulate", SCENARIO, "--interface",
                             "udp_multicast", "--channel", group, "--seed", str(seed), "--duration",
-                            f"{emu_s:.1f}", "--lead", "1"], cwd=_HERE, stdout=subprocess.DEVNULL,
+                            f"{emu_s:.1f}", "--lead", str(EMULATOR_LEAD_S)], cwd=_HERE, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True)
     threads = [_drain(fw.stderr, fw_err), _drain(emu.stderr, emu_err)]
     listener = None

@@ -705,7 +705,8 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
                  "`bench.live_process`)\n")
         L.append("`shipatt run` with the default configuration alone in its process, fed by `shipatt emulate` "
                  "in another over udp_multicast (a private network namespace); CPU of the whole process, every "
-                 f"thread, user + system, over the window, {spec.process_settle_s:.0f} s after the first frame. "
+                 f"thread, user + system, over the window, {spec.process_settle_s:.0f} s after the emulator's "
+                 "first IMU frame. "
                  "This is what the service costs a unit. udp_multicast echoes the unit's own ~330 frames/s back "
                  "to it (read and dropped), which SocketCAN does not: an upper bound for a ship's bus.\n")
         L.append("| figure | median [min–max] over runs |")
