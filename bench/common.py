@@ -124,6 +124,12 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
+def tree_python(tree: Path) -> str:
+    """The interpreter of a source tree (its own ``.venv``): the benchmarks that compare trees run
+    each tree's code with it, cwd = the tree."""
+    return str(tree / ".venv" / "bin" / "python")
+
+
 def python_tag() -> str:
     return f"{sys.implementation.name} {platform.python_version()}"
 

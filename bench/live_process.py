@@ -39,6 +39,10 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
+from bench.common import output_latencies_us, percentiles, repo_root, tree_python
+
 SCENARIO = "ship-ss5"
 GROUP = "239.74.163.17"          # an administratively scoped group: the namespace's lo only
 SETTLE_S = 10.0                  # after the first frame: start-up and the filter's first steps
@@ -51,17 +55,12 @@ EMULATOR_MARGIN_S = 3.0          # the emulator sends this long past the window
 # first): the firmware, started first, has its bus open by then, so no frame is sent before it listens
 EMULATOR_LEAD_S = 3.0
 RESULT_PREFIX = "RESULT "
-_HERE = Path(__file__).resolve().parent.parent     # the tree whose emulator sends
+_HERE = repo_root()     # the tree whose emulator sends
 _UTIME = 11          # utime, then stime: fields 14 and 15 of proc(5), counted after the ")"
 
 
 class HarnessError(RuntimeError):
     """The measurement could not be taken (one line for the caller)."""
-
-
-def tree_python(tree: Path) -> str:
-    """The interpreter of a source tree (its ``.venv``), as bench.side_by_side uses it."""
-    return str(tree / ".venv" / "bin" / "python")
 
 
 def process_cpu_s(pid: int) -> float:
@@ -126,8 +125,6 @@ class Listener:
 def latencies_us(imu_ns: list[int], att_ns: list[int]) -> dict:
     """Percentiles of attitude arrival minus the newest IMU frame's arrival before it, us (as
     bench.speed matches them; unambiguous while below the 5 ms IMU period)."""
-    import numpy as np
-    from bench.common import output_latencies_us, percentiles
     att = np.array(att_ns, dtype=np.int64)
     imu = np.array(imu_ns, dtype=np.int64)
     if len(imu):
@@ -197,7 +194,7 @@ def measure(tree: Path, seconds: float, settle_s: float = SETTLE_S, seed: int = 
             t.join(timeout=5.0)
     sent = re.findall(r"sent (\d+) frames", "".join(emu_err))
     summary = _stop_summary("".join(fw_err))
-    res = {"tree": str(tree), "cpu_frac": (c1 - c0) / (t1 - t0), "window_s": t1 - t0, "settle_s": settle_s,
+    res = {"path": str(tree), "cpu_frac": (c1 - c0) / (t1 - t0), "window_s": t1 - t0, "settle_s": settle_s,
            "emulator_sent": int(sent[-1]) if sent else None, "firmware": summary,
            "firmware_exit": fw.returncode, "latency_us": latencies_us(listener.imu_ns, listener.att_ns)}
     if res["emulator_sent"] is not None and "rx" in summary:

@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import machine_info, machine_markdown, write_section
+from bench.common import machine_info, machine_markdown, tree_python, write_section
 from bench.profile_replay import log_span_s
 from bench.speed import TARGETS
 
@@ -58,10 +58,6 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def _python(tree: Path) -> str:
-    return str(tree / ".venv" / "bin" / "python")
-
-
 def _child_run(cmd: list[str], cwd: Path) -> tuple[int, str, float, float, float]:
     """(exit status, stderr, wall s, CPU s (user + system), peak RSS MB) of one child process."""
     t0 = time.perf_counter()
@@ -80,7 +76,7 @@ def replay_pair(trees: dict[str, Path], log: str, repeats: int, tmp: Path) -> li
         for name, tree in trees.items():
             out = tmp / f"{name}_{rep}.log"
             load = _load()
-            code, err, wall, cpu, rss = _child_run([_python(tree), "-m", "tools.cli", "replay", log, "-o", str(out)],
+            code, err, wall, cpu, rss = _child_run([tree_python(tree), "-m", "tools.cli", "replay", log, "-o", str(out)],
                                                    tree)
             if code != 0:
                 raise SystemExit(f"{tree}: replay failed: {err.strip().splitlines()[-1:]}")
@@ -101,7 +97,7 @@ def live_pair(trees: dict[str, Path], live_s: float, repeats: int, rate: bool) -
         for name, tree in trees.items():
             load = _load()
             code = _LIVE.format(live_s=live_s, rate=bool(rate and rep == 0))
-            res = subprocess.run([_python(tree), "-c", code], cwd=tree, capture_output=True, text=True)
+            res = subprocess.run([tree_python(tree), "-c", code], cwd=tree, capture_output=True, text=True)
             line = [x for x in res.stdout.splitlines() if x.startswith("RESULT ")]
             if res.returncode != 0 or not line:
                 raise SystemExit(f"{tree}: live run failed: {res.stderr.strip().splitlines()[-1:]}")
@@ -122,7 +118,6 @@ def process_pair(trees: dict[str, Path], seconds: float, repeats: int) -> list[d
                 r = run(tree, seconds)
             except HarnessError as exc:
                 raise SystemExit(str(exc)) from None
-            r["path"] = r.pop("tree")
             rows.append({"repeat": rep + 1, "tree": name, "load": load, "load_after": _load(), **r})
             print(f"process {rep + 1} {name}: firmware process {100 * r['cpu_frac']:.2f} % of a core, "
                   f"p99 latency {_p99(r)} us, lost {r.get('lost', '?')} (load {load:.2f})", flush=True)
@@ -253,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give BASE_TREE and NEW_TREE (or --from JSON)")
     trees = {"base": Path(args.base).resolve(), "new": Path(args.new).resolve()}
     for name, tree in trees.items():
-        if not Path(_python(tree)).exists():
+        if not Path(tree_python(tree)).exists():
             ap.error(f"{name} tree {tree}: no .venv/bin/python there")
     if args.log and not os.path.isfile(args.log):
         ap.error(f"--log {args.log}: no such file")

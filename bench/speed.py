@@ -476,18 +476,14 @@ def _live_summary(runs: list[LiveResult]) -> dict:
 def process_alone(spec: SpeedSpec, progress=None) -> dict:
     """``shipatt run`` alone in its process, fed from another (bench.live_process); skipped, with the
     reason, where no private network namespace can be made."""
+    from bench.common import repo_root
     from bench.live_process import HarnessError, run
-    from drivers.netns import netns_unavailable_reason
-    from pathlib import Path
     if spec.process_s <= 0:
         return {"runs": [], "skipped": "not asked (process_s = 0)"}
-    reason = netns_unavailable_reason()
-    if reason is not None:
-        return {"runs": [], "skipped": f"no private network namespace: {reason}"}
     runs = []
     for i in range(spec.process_repeats):
-        try:
-            runs.append(run(Path(__file__).resolve().parent.parent, spec.process_s, spec.process_settle_s))
+        try:     # run() says so where no private network namespace can be made
+            runs.append(run(repo_root(), spec.process_s, spec.process_settle_s))
         except HarnessError as exc:
             return {"runs": runs, "skipped": str(exc)}
         if progress:
@@ -716,7 +712,7 @@ def report_markdown(spec: SpeedSpec, res: dict, command: str, machine: str) -> s
         L.append(f"| IMU frame -> attitude frame (kernel stamps at a listener), p50 us | {_sp(ps['latency_p50_us'], 0)} |")
         L.append(f"| ... p99 us | {_sp(ps['latency_p99_us'], 0)} |")
         L.append(f"| ... max us | {_sp(ps['latency_max_us'], 0)} |")
-        L.append(f"| frames lost (emulator sent - firmware received) | {_sp(pc['summary']['lost'], 0)} |")
+        L.append(f"| frames lost (emulator sent - firmware received) | {_sp(ps['lost'], 0)} |")
         L.append(f"| overruns at stop | {', '.join(str(r['firmware'].get('overruns', '?')) for r in runs)} |")
         L.append("")
     elif pc.get("skipped"):

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from bench import live_process as lp
+from bench.common import tree_python
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -60,7 +61,7 @@ def test_bad_tree_is_one_line(tmp_path, capsys):
 def test_the_firmware_process_alone_receives_everything_and_is_measured():
     """A short real run: `shipatt run` of this tree reads every frame the emulator process sent,
     runs its loop, and its CPU share is a fraction of a core."""
-    if not Path(lp.tree_python(ROOT)).exists():
+    if not Path(tree_python(ROOT)).exists():
         pytest.skip("this tree has no .venv/bin/python (the harness runs a tree's own interpreter)")
     r = lp.run(ROOT, seconds=2.0, settle_s=1.0)
     assert 0.0 < r["cpu_frac"] < 1.0 and r["window_s"] >= 2.0
