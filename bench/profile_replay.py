@@ -37,6 +37,8 @@ _MODULE_STAGE = {
     os.path.join("drivers", "candump_fast.py"): "candump",
     os.path.join("firmware_py", "codec.py"): "codec/e2e",
     os.path.join("firmware_py", "e2e.py"): "codec/e2e",
+    os.path.join("firmware_py", "inbound.py"): "codec/e2e",
+    os.path.join("firmware_py", "inbound_columns.py"): "codec/e2e",
     os.path.join("firmware_py", "loop.py"): "loop",
     os.path.join("drivers", "firmware_host.py"): "loop",
     os.path.join("firmware_py", "alignment.py"): "alignment",
@@ -51,7 +53,8 @@ PIECES = ("firmware_py.alignment:TransferAlignment._step", "firmware_py.loop:Fir
           "firmware_py.loop:Firmware._on_tick", "firmware_py.codec:Codec.decode",
           "firmware_py.alignment:TransferAlignment.on_imu", "firmware_py.judgement:EstimateJudge.verdict",
           "firmware_py.judgement:EstimateJudge.sigma",
-          "firmware_py.inbound:ReplayGuard.admit", "firmware_py.inbound:ReplayGuard.accepted",
+          "firmware_py.inbound_columns:ColumnInbound.plan", "firmware_py.inbound_columns:ChunkPlan.run",
+          "firmware_py.loop:Firmware.on_frame",
           "firmware_py.kalman:RobustSageHusa.update", "firmware_py.error_model:ErrorModel.discretize")
 
 

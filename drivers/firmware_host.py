@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from drivers.pacing import Ticker
+from firmware_py.inbound_columns import ColumnInbound
 from firmware_py.loop import Firmware
 
 US = 1_000_000
@@ -74,10 +75,16 @@ def replay(fw: Firmware, frames: Iterable, period_us: int,
 
 def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], period_us: int,
                    sink: Callable[[int, int, bytes], None], progress: Callable[[int], None] | None = None,
-                   outputs: Callable[[int, list], None] | None = None) -> int:
+                   outputs: Callable[[int, list], None] | None = None, columnar: bool = True) -> int:
     """:func:`replay` over chunks of columns ``(t_us, can_id, data)`` (``drivers.candump_fast``):
-    the same calls in the same order, without a frame object per line."""
+    the same results in the same order, without a frame object per line.
+
+    ``columnar``: feed each chunk through the firmware's column-wise inbound path
+    (firmware_py/inbound_columns.py: the same outputs and counters, set by set instead of frame
+    by frame). Not with ``outputs``, which is called once per frame; ``False`` is the
+    frame-by-frame reference the tests compare it with."""
     on_frame, on_tick = fw.on_frame, fw.on_tick
+    planner = ColumnInbound(fw).plan if columnar and outputs is None else None
     next_tick = 0
     gridded = False     # the tick grid is laid from the first frame
     n = 0
@@ -85,7 +92,17 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
         if not gridded and ts:
             next_tick = tick_grid(ts[0], period_us)
             gridded = True
-        for t, cid, data in zip(ts, ids, ds):
+        plan = planner(ts, ids, ds) if planner is not None else None
+        if plan is not None:
+            i, m = 0, len(ts)
+            while i < m:
+                t = ts[i]
+                while t >= next_tick:
+                    for c, d in on_tick(next_tick):
+                        sink(next_tick, c, d)
+                    next_tick += period_us
+                i = plan.run(i, next_tick, sink)
+        for t, cid, data in zip(ts, ids, ds) if plan is None else ():
             while t >= next_tick:
                 outs = on_tick(next_tick)
                 for c, d in outs:

@@ -73,12 +73,7 @@ class ReplayGuard:
         seen = self._seen.get(can_id)
         if seen is None:
             return None
-        fifo = self._fifo
-        while fifo and t_us - fifo[0][0] > self.window_us:
-            t0, old_id, old = fifo.popleft()
-            s = self._seen[old_id]
-            if s.get(old) == t0:
-                del s[old]
+        self.expire(t_us)
         repeat = data in seen
         if not repeat and not self._n_pending:
             return None
@@ -101,6 +96,16 @@ class ReplayGuard:
             self._proven[s] = c
         elif self._proven[s] != c:
             self._proven[s] = -1
+
+    def expire(self, t_us: int) -> None:
+        """Forget the frames accepted more than the window before ``t_us`` (unless a repeat
+        accepted since renewed them)."""
+        fifo = self._fifo
+        while fifo and t_us - fifo[0][0] > self.window_us:
+            t0, old_id, old = fifo.popleft()
+            s = self._seen[old_id]
+            if s.get(old) == t0:
+                del s[old]
 
     def drain_replays(self) -> list[Frame]:
         """Frames judged replays since the last call (each one ``COUNTER``)."""

@@ -206,6 +206,12 @@ class Firmware:
             self._count(result.reason)
             return []
         self._inbound.accepted(now_us, can_id, data)
+        return self.on_data_set(now_us, result)
+
+    def on_data_set(self, now_us: int, result: object) -> list[tuple[int, bytes]]:
+        """A data set the codec completed at host time ``now_us``: what :meth:`on_frame` does with
+        it once the frame that completed it is accepted (firmware_py/inbound_columns.py hands
+        over the sets it decoded column-wise here)."""
         if isinstance(result, ImuSample):
             return self._on_imu(now_us, result)
         if isinstance(result, MasterNav):

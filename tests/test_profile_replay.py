@@ -4,6 +4,7 @@ from __future__ import annotations
 import pytest
 
 from bench import profile_replay
+from drivers import candump_fast
 from drivers.candump import LogWriter
 from firmware_py.codec import Codec
 from firmware_py.loop import Firmware
@@ -27,8 +28,16 @@ def test_pieces_count_every_call_and_restore_the_classes(log):
     decode, step = Codec.decode, Firmware._on_tick
     rows = {p: (n, s) for p, n, s in profile_replay.piece_times(
         path, load(None), ("firmware_py.codec:Codec.decode", "firmware_py.loop:Firmware._on_tick",
-                           "firmware_py.alignment:TransferAlignment._step"))}
-    assert rows["firmware_py.codec:Codec.decode"][0] == n_frames      # every frame reaches the codec once
+                           "firmware_py.alignment:TransferAlignment._step",
+                           "firmware_py.inbound_columns:ColumnInbound.plan",
+                           "firmware_py.loop:Firmware.on_data_set"))}
+    # every chunk of the log is planned column-wise once (firmware_py/inbound_columns.py); the
+    # codec decodes frame by frame only what the plan leaves to it, and each completed set
+    # (IMU 200 Hz, master 50 Hz, position 10 Hz) is handed over once
+    assert rows["firmware_py.inbound_columns:ColumnInbound.plan"][0] == -(-n_frames // candump_fast.CHUNK_LINES)
+    assert rows["firmware_py.codec:Codec.decode"][0] < 0.01 * n_frames
+    sets, _ = rows["firmware_py.loop:Firmware.on_data_set"]
+    assert abs(sets - 6.0 * 260) <= 20
     ticks, _ = rows["firmware_py.loop:Firmware._on_tick"]
     assert abs(ticks - 6.0 * 200) <= 5                                  # 200 Hz housekeeping over ~6 s
     steps, cpu = rows["firmware_py.alignment:TransferAlignment._step"]
