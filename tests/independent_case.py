@@ -1,0 +1,131 @@
+"""Recordings from a simulator the firmware was not written against, fed in the way an integrator
+feeds field data: CSV files through ``shipatt import``, then ``shipatt replay`` with the default
+configuration and a tape-measured lever arm (tests/test_independent_sim.py).
+
+Kinematics: tests/nav_scenario.Truth (closed-form sinusoidal ship motion, rates by central
+differences of the DCM, a lever arm, a mounting rotation and a hull flexure), not tools/sim.
+Sensors: a model of their own here, drawn per seed from the preset's data-sheet figures: every
+element of each triad's full 3x3 scale/misalignment matrix (so each triad is also turned against
+the case, which no filter sees), turn-on biases, white noise. Truth is the IMU case.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from firmware_py import attitude as att
+from firmware_py.alignment import ImuNoise
+from nav_scenario import Scenario, Truth
+
+DEG = math.pi / 180.0
+ARCMIN = DEG / 60.0
+IMU_HZ, MASTER_HZ = 200.0, 50.0
+EARTH_RATE = 7.292115e-5
+R_EARTH = 6378137.0
+MASTER_ATT_SIGMA = 0.005 * DEG
+MASTER_VEL_SIGMA = 0.02
+TAPE_SIGMA_M = 0.05
+
+
+@dataclass
+class Recording:
+    truth: Truth
+    bus_log: Path
+    config: Path
+    case_rotation_deg: np.ndarray   # (roll, pitch, heading) error the gyro triad's turn makes
+
+
+def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
+           heave_m=0.5, speed=8.0) -> Recording:
+    imu = getattr(ImuNoise, grade)()
+    sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
+                  yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
+                  flex_static=(2 * ARCMIN, 0.5 * ARCMIN, 1 * ARCMIN),
+                  flex_sigma=(1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN))
+    tr = Truth(sc)
+    rng = np.random.default_rng([seed, 4242])
+    dt = 1.0 / IMU_HZ
+    t = np.arange(1, int(duration_s * IMU_HZ) + 1) * dt
+    g = 0.5 / math.sqrt(3.0)            # the mean over each interval: 2-point Gauss quadrature
+    w1, f1 = tr.imu(t - dt * (0.5 - g))
+    w2, f2 = tr.imu(t - dt * (0.5 + g))
+    w, f = 0.5 * (w1 + w2), 0.5 * (f1 + f2)
+
+    def triad(scale, misalign):
+        m = np.eye(3) + np.diag(rng.normal(0.0, scale, 3))
+        off = rng.normal(0.0, misalign, (3, 3))
+        np.fill_diagonal(off, 0.0)
+        return m + off
+
+    mg = triad(imu.gyro_scale_sigma, imu.gyro_misalign_sigma)
+    ma = triad(imu.accel_scale_sigma, imu.accel_misalign_sigma)
+    gyro = w @ mg.T + rng.normal(0.0, imu.gyro_bias_sigma, 3) + rng.normal(0.0, imu.gyro_arw / math.sqrt(dt), w.shape)
+    acc = f @ ma.T + rng.normal(0.0, imu.accel_bias_sigma, 3) + rng.normal(0.0, imu.accel_vrw / math.sqrt(dt), f.shape)
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "imu.csv", "w") as fh:
+        fh.write("t,gx,gy,gz,ax,ay,az\n")
+        for i in range(len(t)):
+            fh.write("%.6f,%.9e,%.9e,%.9e,%.9e,%.9e,%.9e\n" % (t[i], *gyro[i], *acc[i]))
+    tm = np.arange(0, int(duration_s * MASTER_HZ) + 1) / MASTER_HZ
+    c = tr.c_nm(tm)
+    roll, pitch, heading = att.dcm_to_euler(c)
+    v = tr.v_m(tm)
+    w_ie = EARTH_RATE * np.array([0.0, math.cos(sc.lat), math.sin(sc.lat)])
+    w_m = tr.w_nm_m(tm) + np.einsum("nji,j->ni", c, w_ie)
+    lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / MASTER_HZ / R_EARTH)
+    lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / MASTER_HZ / (R_EARTH * math.cos(sc.lat)))
+    h = tr.heave(tm)
+    with open(d / "master.csv", "w") as fh:
+        fh.write("t,roll,pitch,heading,ve,vn,vu,lat,lon,h,wx,wy,wz\n")
+        for i in range(len(tm)):
+            e = rng.normal(0.0, MASTER_ATT_SIGMA, 3)
+            fh.write("%.6f,%.8f,%.8f,%.8f,%.5f,%.5f,%.5f,%.9f,%.9f,%.3f,%.9e,%.9e,%.9e\n" % (
+                tm[i], math.degrees(roll[i] + e[0]), math.degrees(pitch[i] + e[1]),
+                math.degrees(heading[i] + e[2]) % 360.0, *(v[i] + rng.normal(0.0, MASTER_VEL_SIGMA, 3)),
+                lat[i], lon[i], h[i], *w_m[i]))
+    tape = np.array(sc.lever) + rng.normal(0.0, TAPE_SIGMA_M, 3)
+    (d / "config.toml").write_text("[alignment]\nlever_arm_m = [%.3f, %.3f, %.3f]\n" % tuple(tape))
+    a = 0.5 * (mg - mg.T)       # the triad turned by -a against the case (bench.sigma_budget)
+    return Recording(tr, d / "bus.log", d / "config.toml", np.degrees([-a[0, 2], -a[2, 1], a[1, 0]]))
+
+
+def shipatt(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "tools.cli", *args], check=True, capture_output=True, text=True)
+
+
+def import_and_replay(rec: Recording, master_latency_us: int = 10_000) -> Path:
+    d = rec.bus_log.parent
+    shipatt("import", str(d / "imu.csv"), str(d / "master.csv"), "-o", str(rec.bus_log),
+            "--master-latency-us", str(master_latency_us))
+    out = d / "out.log"
+    shipatt("replay", str(rec.bus_log), "-o", str(out), "--config", str(rec.config))
+    return out
+
+
+def scored(rec: Recording, out_log: Path, converge_s: float):
+    """(error (N,3) deg, reported sigma (N,3) deg, valid fraction) of the valid outputs after
+    ``converge_s``, against the truth at STERN_TIME's time of validity."""
+    from drivers.candump import read_rx
+    from firmware_py.codec import Codec
+    from tools.evaluate import attitude_errors
+    from tools.listen import Receiver
+
+    rx = Receiver(Codec.from_file())
+    for fr in read_rx(out_log):
+        rx.on_frame(fr.t_us, fr.can_id, fr.data)
+    outs = [o for _, o in rx.outputs]
+    tov = np.array([o.tov_us for o in outs]) / 1e6
+    valid = np.array([o.att_valid for o in outs])
+    r, p, h = att.dcm_to_euler(rec.truth.c_ns(tov))
+    e = np.degrees(attitude_errors([o.roll for o in outs], [o.pitch for o in outs],
+                                   [o.heading for o in outs], r, p, h))
+    t_acc = np.array([t for t, _ in rx.accuracy]) / 1e6
+    sg = np.degrees([(a.roll_sigma, a.pitch_sigma, a.heading_sigma) for _, a in rx.accuracy])
+    sig = np.stack([np.interp(tov, t_acc, sg[:, i]) for i in range(3)], axis=1)
+    use = valid & (tov > converge_s)
+    return e[use], sig[use], float(valid.mean())
