@@ -41,7 +41,10 @@ class Recording:
 
 
 def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
-           heave_m=0.5, speed=8.0) -> Recording:
+           heave_m=0.5, speed=8.0, imu_hz: float = IMU_HZ, master_hz: float = MASTER_HZ,
+           increments: bool = False) -> Recording:
+    """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
+    ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``."""
     imu = getattr(ImuNoise, grade)()
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -49,8 +52,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
                   flex_sigma=(1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN))
     tr = Truth(sc)
     rng = np.random.default_rng([seed, 4242])
-    dt = 1.0 / IMU_HZ
-    t = np.arange(1, int(duration_s * IMU_HZ) + 1) * dt
+    dt = 1.0 / imu_hz
+    t = np.arange(1, int(duration_s * imu_hz) + 1) * dt
     g = 0.5 / math.sqrt(3.0)            # the mean over each interval: 2-point Gauss quadrature
     w1, f1 = tr.imu(t - dt * (0.5 - g))
     w2, f2 = tr.imu(t - dt * (0.5 + g))
@@ -67,18 +70,19 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     gyro = w @ mg.T + rng.normal(0.0, imu.gyro_bias_sigma, 3) + rng.normal(0.0, imu.gyro_arw / math.sqrt(dt), w.shape)
     acc = f @ ma.T + rng.normal(0.0, imu.accel_bias_sigma, 3) + rng.normal(0.0, imu.accel_vrw / math.sqrt(dt), f.shape)
     d.mkdir(parents=True, exist_ok=True)
+    k = dt if increments else 1.0
     with open(d / "imu.csv", "w") as fh:
-        fh.write("t,gx,gy,gz,ax,ay,az\n")
+        fh.write("t,dthx,dthy,dthz,dvx,dvy,dvz\n" if increments else "t,gx,gy,gz,ax,ay,az\n")
         for i in range(len(t)):
-            fh.write("%.6f,%.9e,%.9e,%.9e,%.9e,%.9e,%.9e\n" % (t[i], *gyro[i], *acc[i]))
-    tm = np.arange(0, int(duration_s * MASTER_HZ) + 1) / MASTER_HZ
+            fh.write("%.6f,%.9e,%.9e,%.9e,%.9e,%.9e,%.9e\n" % (t[i], *(gyro[i] * k), *(acc[i] * k)))
+    tm = np.arange(0, int(duration_s * master_hz) + 1) / master_hz
     c = tr.c_nm(tm)
     roll, pitch, heading = att.dcm_to_euler(c)
     v = tr.v_m(tm)
     w_ie = EARTH_RATE * np.array([0.0, math.cos(sc.lat), math.sin(sc.lat)])
     w_m = tr.w_nm_m(tm) + np.einsum("nji,j->ni", c, w_ie)
-    lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / MASTER_HZ / R_EARTH)
-    lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / MASTER_HZ / (R_EARTH * math.cos(sc.lat)))
+    lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / master_hz / R_EARTH)
+    lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / master_hz / (R_EARTH * math.cos(sc.lat)))
     h = tr.heave(tm)
     with open(d / "master.csv", "w") as fh:
         fh.write("t,roll,pitch,heading,ve,vn,vu,lat,lon,h,wx,wy,wz\n")

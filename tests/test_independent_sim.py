@@ -14,13 +14,17 @@ pytestmark = pytest.mark.slow
 DURATION_S, CONVERGE_S = 120.0, 60.0
 
 
-@pytest.mark.parametrize("grade, seed", [("adis16470", 1), ("adis16470", 4), ("adis16465", 3)])
-def test_independent_recording_at_sea_is_covered_by_the_reported_sigma(tmp_path, grade, seed):
-    rec = record(tmp_path / f"{grade}_{seed}", seed, grade, DURATION_S)
+@pytest.mark.parametrize("grade, seed, rates", [
+    ("adis16470", 1, {}), ("adis16470", 4, {}), ("adis16465", 3, {}),
+    # the car recording's shape: IMU 100 Hz as angle/velocity increments, master 10 Hz
+    ("adis16470", 2, {"imu_hz": 100.0, "master_hz": 10.0, "increments": True})])
+def test_independent_recording_at_sea_is_covered_by_the_reported_sigma(tmp_path, grade, seed, rates):
+    rec = record(tmp_path / f"{grade}_{seed}", seed, grade, DURATION_S, **rates)
     err, sig, valid = scored(rec, import_and_replay(rec), CONVERGE_S)
-    assert valid > 0.95 and len(err) > 5000
+    assert valid > 0.95 and len(err) > 2500
     inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
     assert np.all(inside >= 0.99), inside
-    # the error is the case rotation plus a remainder the filter does resolve
+    # the error is the case rotation plus a remainder the filter does resolve: smaller than the
+    # sigma it reports, which also carries the rotation's consider term
     remainder = np.sqrt(np.mean((err - rec.case_rotation_deg) ** 2, axis=0))
-    assert np.all(remainder < 0.06), remainder
+    assert np.all(remainder < np.median(sig, axis=0)), (remainder, np.median(sig, axis=0))
