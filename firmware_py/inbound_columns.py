@@ -46,6 +46,7 @@ tests/test_inbound_columns.py compares the two on faulty logs, and the golden re
 from __future__ import annotations
 
 from bisect import bisect_left
+from operator import itemgetter
 from typing import Callable
 
 import numpy as np
@@ -153,14 +154,17 @@ class ColumnInbound:
             chain, b, m, c = chain[keep], b[keep], m[keep], c[keep]
             every = False
         v = np.ascontiguousarray(b).view("<u8").ravel()
-        vals: list = [None] * n
         clean = np.zeros(chain.size, bool)
         groups = [(mi, np.flatnonzero(m == mi)) for mi in np.unique(m).tolist()]
+        flat: list = []
         for mi, sel in groups:
             tuples, ok = self.messages[mi].unpack(v[sel])
             clean[sel] = ok
-            for i, tup in zip(chain[sel].tolist(), tuples):
-                vals[i] = tup
+            flat += tuples
+        # the values per chain index (message by message above, back into the chunk's order)
+        where = np.empty(chain.size, np.int64)
+        where[np.concatenate([sel for _, sel in groups])] = np.arange(chain.size)
+        vals = _pick(flat, where.tolist())
         k = self._k[m]
         size = self._size[m]
         si = self._set[m]
@@ -192,7 +196,7 @@ class ColumnInbound:
         seen = self.fw._inbound._seen
         cds = ds if every else [ds[i] for i in chain.tolist()]
         for mi, sel in groups:
-            mine = [cds[i] for i in sel.tolist()]
+            mine = _pick(cds, sel.tolist())
             old = seen[self.messages[mi].rx.can_id].keys() & set(mine)
             if old:
                 cand[sel[[d in old for d in mine]]] = True
@@ -204,6 +208,13 @@ class ColumnInbound:
         place[chain] = np.arange(chain.size)
         return ChunkPlan(self, ts, ids, ds, vals, kind, chain, c.tolist(), k.tolist(), size.tolist(),
                          si.tolist(), m.tolist(), prev_set.tolist(), place.tolist())
+
+
+def _pick(seq, idx: list) -> list:
+    """``[seq[i] for i in idx]`` at C speed (itemgetter)."""
+    if len(idx) > 1:
+        return list(itemgetter(*idx)(seq))
+    return [seq[i] for i in idx]
 
 
 def _previous(key: np.ndarray) -> np.ndarray:
@@ -295,7 +306,7 @@ class ChunkPlan:
         for slot in range(size - 1, -1, -1):    # this set's frames since the last write-back
             if q < 0 or chain[q] < flushed:
                 break                           # the rest is in the codec's slots
-            parts[slot] = vals[chain[q]]
+            parts[slot] = vals[q]
             q = prev_set[q]
         try:
             result = st.build(parts)
@@ -384,7 +395,7 @@ class ChunkPlan:
                 st.have, st.counter = (1 << (k[j] + 1)) - 1, c[j]
                 q = j
                 while q >= 0 and chain[q] >= a:
-                    st.parts[k[q]] = vals[chain[q]]
+                    st.parts[k[q]] = vals[q]
                     if k[q] == 0:
                         break
                     q = prev_set[q]
