@@ -24,7 +24,9 @@ A frame that passes all of it and is no candidate is *plain*: the codec accepts 
 error and no lost frame, and the guard lets it through alone; it only fills its set's slot. The
 plain last frame of a set *completes* it: the set is built from its slots by the codec's own
 builder, with the time reference the firmware would pass, and handed to
-:meth:`Firmware.on_data_set`. Every other frame is *special* and goes through
+:meth:`Firmware.on_data_set`. A frame of no inbound set (in a log of the whole bus: the unit's
+own outputs, other nodes) is *foreign*: the codec decodes it alone, as on_frame would, and it
+touches none of the inbound receive state. Every other frame is *special* and goes through
 :meth:`Firmware.on_frame` itself.
 
 Exactness (the outputs and every counter are those of the frame-by-frame path;
@@ -201,7 +203,8 @@ class ColumnInbound:
             if old:
                 cand[sel[[d in old for d in mine]]] = True
         plain = clean & ctr_ok & set_ok & ~cand
-        kind = np.zeros(n, np.int8)             # 0 special, 1 plain, 2 completes its set
+        # 0 special, 1 plain, 2 completes its set, 3 foreign (no inbound message: decoded alone)
+        kind = np.where(msg < 0, 3, 0).astype(np.int8)
         kind[chain[plain]] = 1
         kind[chain[plain & (k == size - 1)]] = 2
         place = np.full(n, -1, np.int64)         # chunk index -> index in the chain arrays
@@ -235,7 +238,7 @@ class ChunkPlan:
         self.fw = owner.fw
         self.ts, self.ids, self.ds, self.vals = ts, ids, ds, vals
         self.kind = kind.tolist()
-        self.events = np.flatnonzero(kind != 1).tolist()    # specials and completions, in order
+        self.events = np.flatnonzero(kind != 1).tolist()    # all but the plain frames, in order
         self.chain = chain.tolist()
         self.c, self.k, self.size, self.si, self.m = c, k, size, si, m
         self.prev_set = prev_set
@@ -276,13 +279,16 @@ class ChunkPlan:
                 fw.codec.time_ref_us = t if off is None else t - off
                 i = stop
                 continue
-            if self.kind[e] == 0:
+            kind = self.kind[e]
+            if kind == 2:
+                self._complete(e, sink)
+            elif kind == 3:
+                self._foreign(e, sink)
+            else:
                 self._flush(e, e)
                 self.raw = self._state()
                 self.fast = False
                 self._by_frame(e, sink)
-            else:
-                self._complete(e, sink)
             i = e + 1
         if i >= self.n:
             self._flush(self.n, self.n)
@@ -318,6 +324,25 @@ class ChunkPlan:
             outs = fw.on_data_set(t, result)
         except Exception as exc:   # noqa: BLE001
             self._flush(e + 1, e + 1)
+            self._failed(exc)
+            return
+        for cid, d in outs:
+            sink(t, cid, d)
+
+    def _foreign(self, e: int, sink: Sink) -> None:
+        """Frame ``e`` belongs to no inbound set (the unit's own outputs in a log of the whole
+        bus, other nodes): what on_frame does with it, which reads and writes none of the
+        inbound receive state (the guard does not watch its id; the codec decodes it against its
+        own message and set), so the planned frames before it need no write-back."""
+        fw = self.fw
+        t = self.ts[e]
+        fw.stats.frames += 1
+        fw._clock_us = t
+        try:
+            off = fw.time.offset_us
+            outs = fw._decode(t, self.ids[e], self.ds[e], t if off is None else t - off)
+        except Exception as exc:   # noqa: BLE001 - as on_frame
+            self._flush(e, e)
             self._failed(exc)
             return
         for cid, d in outs:
@@ -402,12 +427,13 @@ class ChunkPlan:
         if upto_guard > a:          # ReplayGuard.accepted for each of them, in order
             ts, ids, ds = self.ts, self.ids, self.ds
             seen = guard._seen
-            for i in range(a, upto_guard):
+            mine = [i for i in range(a, upto_guard) if place[i] >= 0]     # not the foreign ones
+            for i in mine:
                 seen[ids[i]][ds[i]] = ts[i]
-            guard._fifo.extend(zip(ts[a:upto_guard], ids[a:upto_guard], ds[a:upto_guard]))
+            guard._fifo.extend([(ts[i], ids[i], ds[i]) for i in mine])
             gmsg: dict[int, int] = {}
             gset: dict[int, int] = {}
-            for i in range(upto_guard - 1, a - 1, -1):
+            for i in reversed(mine):
                 j = place[i]
                 gmsg.setdefault(m[j], j)
                 gset.setdefault(si[j], j)
@@ -417,5 +443,6 @@ class ChunkPlan:
                 guard._last_ctr[msgs[mi].rx.can_id] = c[j]
             for s, j in gset.items():
                 guard._proven[INBOUND_SETS[s]] = c[j]       # every planned frame was new
-            guard.expire(ts[upto_guard - 1])
+            if mine:
+                guard.expire(ts[mine[-1]])
         self.flushed = upto_codec

@@ -150,3 +150,53 @@ def test_a_chunk_whose_times_go_backwards_is_fed_frame_by_frame(sea):
     fw = Firmware(default_config(), Codec.from_file())
     assert any(ColumnInbound(fw).plan(*c) is None for c in chunks)
     assert_same(both_ways(chunks))
+
+
+def test_a_candump_of_the_whole_bus_with_the_units_own_outputs(sea):
+    # a log taken on the ship's bus also holds what a unit sent (its STERN_* and DIAG_* sets):
+    # those frames are the codec's to decode and drop, one by one, between planned stretches
+    from types import SimpleNamespace
+
+    frames = sea[:30_000]
+    _, sent, _, _ = both_ways(chunked(frames, [2048]))[0]
+    echoed = [SimpleNamespace(t_us=t + 150, can_id=i, data=d) for t, i, d in sent]
+    merged = sorted(list(frames) + echoed, key=lambda f: f.t_us)
+    got = both_ways(chunked(merged, [2048]))
+    assert_same(got)
+    assert got[1][3].stats.imu_samples > 5000
+
+
+@pytest.mark.interpreted_only       # patches a method of the codec's class
+def test_an_internal_error_on_a_foreign_frame(sea, monkeypatch):
+    # a frame of no inbound set whose decoding fails: the error resets the inbound receive state,
+    # so the planned frames before it are written back first, as on_frame had left them
+    from types import SimpleNamespace
+
+    frames = sea[:20_000]
+    _, sent, _, _ = both_ways(chunked(frames, [2048]))[0]
+    out_ids = set(Codec.from_file().outbound_ids())
+    merged = sorted(list(frames) + [SimpleNamespace(t_us=t + 150, can_id=i, data=d) for t, i, d in sent],
+                    key=lambda f: f.t_us)
+    calls = {"n": 0}
+    real = Codec.decode
+
+    def flaky(self, can_id, data, time_ref_us=None):
+        if can_id in out_ids:
+            calls["n"] += 1
+            if calls["n"] in (500, 4000):
+                raise RuntimeError("injected")
+        return real(self, can_id, data, time_ref_us)
+
+    monkeypatch.setattr(Codec, "decode", flaky)
+    cfg = default_config()
+    period = int(round(1e6 / cfg.rates.loop_hz))
+    got = []
+    for columnar in (False, True):
+        calls["n"] = 0
+        fw = Firmware(cfg, Codec.from_file())
+        sent2: list = []
+        n = replay_columns(fw, chunked(merged, [2048]), period, lambda t, i, d: sent2.append((t, i, d)),
+                           columnar=columnar)
+        got.append((n, sent2, state(fw), fw))
+    assert_same(got)
+    assert got[1][3].stats.internal_errors == 2
