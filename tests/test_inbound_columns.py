@@ -48,11 +48,15 @@ def state(fw: Firmware) -> dict:
     }
 
 
-def both_ways(chunks, cfg=None):
+def both_ways(chunks, cfg=None, before_each=None):
+    """(frames fed, frames sent, state, firmware) frame by frame, then column-wise;
+    ``before_each()`` runs before each of the two replays."""
     cfg = cfg or default_config()
     period = int(round(1e6 / cfg.rates.loop_hz))
     got = []
     for columnar in (False, True):
+        if before_each is not None:
+            before_each()
         fw = Firmware(cfg, Codec.from_file())
         sent: list = []
         n = replay_columns(fw, chunks, period, lambda t, i, d: sent.append((t, i, d)), columnar=columnar)
@@ -125,17 +129,7 @@ def test_an_internal_error_while_a_set_is_handed_over(sea, monkeypatch):
         return real(self, now_us, result)
 
     monkeypatch.setattr(Firmware, "on_data_set", flaky)
-    frames = sea[:30_000]
-    cfg = default_config()
-    period = int(round(1e6 / cfg.rates.loop_hz))
-    got = []
-    for columnar in (False, True):
-        calls["n"] = 0
-        fw = Firmware(cfg, Codec.from_file())
-        sent: list = []
-        n = replay_columns(fw, chunked(frames, [2048]), period, lambda t, i, d: sent.append((t, i, d)),
-                           columnar=columnar)
-        got.append((n, sent, state(fw), fw))
+    got = both_ways(chunked(sea[:30_000], [2048]), before_each=lambda: calls.update(n=0))
     assert_same(got)
     assert got[1][3].stats.internal_errors == 3
 
@@ -188,15 +182,6 @@ def test_an_internal_error_on_a_foreign_frame(sea, monkeypatch):
         return real(self, can_id, data, time_ref_us)
 
     monkeypatch.setattr(Codec, "decode", flaky)
-    cfg = default_config()
-    period = int(round(1e6 / cfg.rates.loop_hz))
-    got = []
-    for columnar in (False, True):
-        calls["n"] = 0
-        fw = Firmware(cfg, Codec.from_file())
-        sent2: list = []
-        n = replay_columns(fw, chunked(merged, [2048]), period, lambda t, i, d: sent2.append((t, i, d)),
-                           columnar=columnar)
-        got.append((n, sent2, state(fw), fw))
+    got = both_ways(chunked(merged, [2048]), before_each=lambda: calls.update(n=0))
     assert_same(got)
     assert got[1][3].stats.internal_errors == 2
