@@ -80,11 +80,11 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
     the same results in the same order, without a frame object per line.
 
     ``columnar``: feed each chunk through the firmware's column-wise inbound path
-    (firmware_py/inbound_columns.py: the same outputs and counters, set by set instead of frame
-    by frame). Not with ``outputs``, which is called once per frame; ``False`` is the
-    frame-by-frame reference the tests compare it with."""
+    (firmware_py/inbound_columns.py: the same outputs, counters and ``outputs`` calls, set by
+    set instead of frame by frame); ``False`` is the frame-by-frame reference the tests compare
+    it with."""
     on_frame, on_tick = fw.on_frame, fw.on_tick
-    planner = ColumnInbound(fw).plan if columnar and outputs is None else None
+    planner = ColumnInbound(fw).plan if columnar else None
     next_tick = 0
     gridded = False     # the tick grid is laid from the first frame
     n = 0
@@ -98,10 +98,13 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
             while i < m:
                 t = ts[i]
                 while t >= next_tick:
-                    for c, d in on_tick(next_tick):
+                    outs = on_tick(next_tick)
+                    for c, d in outs:
                         sink(next_tick, c, d)
+                    if outputs is not None:
+                        outputs(next_tick, outs)
                     next_tick += period_us
-                i = plan.run(i, next_tick, sink)
+                i = plan.run(i, next_tick, sink, outputs)
         for t, cid, data in zip(ts, ids, ds) if plan is None else ():
             while t >= next_tick:
                 outs = on_tick(next_tick)

@@ -42,8 +42,9 @@ tests/test_inbound_columns.py compares the two on faulty logs, and the golden re
   chunk's own sequence implies (no frame held back, every counter and partial set as the checks
   assumed); until then every frame goes through ``on_frame``. A rejected or held frame costs
   frame-by-frame work until its set is over, never a different result;
-* a chunk whose times go backwards is not planned (the guard's window assumes ordered times),
-  nor is one behind a host that wants a callback per frame (``drivers.firmware_host``).
+* a chunk whose times go backwards is not planned (the guard's window assumes ordered times);
+* a host's per-frame callback (the NMEA/N2K outputs of a replay) still gets every frame's batch,
+  empty ones included, in order: the planned frames sent nothing.
 """
 from __future__ import annotations
 
@@ -60,6 +61,7 @@ _CRC = np.array(CRC8_H2F_TABLE, np.uint8)
 _ID_SPACE = 1 << 11             # protocol ids are 11-bit (Codec checks it)
 
 Sink = Callable[[int, int, bytes], None]
+Batches = Callable[[int, list], None] | None     # called with every frame's batch (maybe empty)
 
 
 class _Message:
@@ -252,10 +254,12 @@ class ChunkPlan:
 
     # ------------------------------------------------------------------ feeding
 
-    def run(self, i: int, limit_us: int, sink: Sink) -> int:
+    def run(self, i: int, limit_us: int, sink: Sink, outputs: Batches = None) -> int:
         """Feed the frames from ``i`` whose time is before ``limit_us`` (the next tick; at least
         frame ``i``) and send what the firmware returns through ``sink``; returns the index of
-        the next frame. The last frame of the chunk writes the receive state back."""
+        the next frame. ``outputs(t_us, frames)``, if given, gets each frame's batch, empty ones
+        included, in frame order (the host's NMEA/N2K outputs: drivers/outputs.py). The last
+        frame of the chunk writes the receive state back."""
         ts = self.ts
         end = bisect_left(ts, limit_us, i)
         if end <= i:
@@ -264,7 +268,7 @@ class ChunkPlan:
         events = self.events
         while i < end:
             if not self.fast:
-                self._by_frame(i, sink)
+                self._send(ts[i], self._by_frame(i), sink, outputs)
                 i += 1
                 continue
             while self.ev < len(events) and events[self.ev] < i:
@@ -277,24 +281,35 @@ class ChunkPlan:
                 fw._clock_us = t
                 off = fw.time.offset_us
                 fw.codec.time_ref_us = t if off is None else t - off
+                if outputs is not None:     # they sent nothing (the sinks read no firmware state)
+                    for j in range(i, stop):
+                        outputs(ts[j], [])
                 i = stop
                 continue
             kind = self.kind[e]
             if kind == 2:
-                self._complete(e, sink)
+                outs = self._complete(e)
             elif kind == 3:
-                self._foreign(e, sink)
+                outs = self._foreign(e)
             else:
                 self._flush(e, e)
                 self.raw = self._state()
                 self.fast = False
-                self._by_frame(e, sink)
+                outs = self._by_frame(e)
+            self._send(ts[e], outs, sink, outputs)
             i = e + 1
         if i >= self.n:
             self._flush(self.n, self.n)
         return i
 
-    def _complete(self, e: int, sink: Sink) -> None:
+    @staticmethod
+    def _send(t: int, outs: list, sink: Sink, outputs: Batches) -> None:
+        for cid, d in outs:
+            sink(t, cid, d)
+        if outputs is not None:
+            outputs(t, outs)
+
+    def _complete(self, e: int) -> list:
         """Frame ``e`` completes its set: build it and hand it over, as on_frame would."""
         fw = self.fw
         codec = fw.codec
@@ -319,17 +334,15 @@ class ChunkPlan:
         except Exception as exc:   # noqa: BLE001 - as on_frame: counted, flagged, restarted
             self._flush(e + 1, e)  # the codec had taken the frame, the guard not yet
             self._failed(exc)
-            return
+            return []
         try:
-            outs = fw.on_data_set(t, result)
+            return fw.on_data_set(t, result)
         except Exception as exc:   # noqa: BLE001
             self._flush(e + 1, e + 1)
             self._failed(exc)
-            return
-        for cid, d in outs:
-            sink(t, cid, d)
+            return []
 
-    def _foreign(self, e: int, sink: Sink) -> None:
+    def _foreign(self, e: int) -> list:
         """Frame ``e`` belongs to no inbound set (the unit's own outputs in a log of the whole
         bus, other nodes): what on_frame does with it, which reads and writes none of the
         inbound receive state (the guard does not watch its id; the codec decodes it against its
@@ -340,24 +353,20 @@ class ChunkPlan:
         fw._clock_us = t
         try:
             off = fw.time.offset_us
-            outs = fw._decode(t, self.ids[e], self.ds[e], t if off is None else t - off)
+            return fw._decode(t, self.ids[e], self.ds[e], t if off is None else t - off)
         except Exception as exc:   # noqa: BLE001 - as on_frame
             self._flush(e, e)
             self._failed(exc)
-            return
-        for cid, d in outs:
-            sink(t, cid, d)
+            return []
 
     def _failed(self, exc: Exception) -> None:
         self.raw = self._state()        # what the chunk's sequence implies from here on
         self.fw._internal_error(self.fw._clock_us, exc)
         self.fast = False
 
-    def _by_frame(self, i: int, sink: Sink) -> None:
+    def _by_frame(self, i: int) -> list:
         """Frame ``i`` through on_frame; the plan resumes after it if the state is as planned."""
-        t = self.ts[i]
-        for cid, d in self.fw.on_frame(t, self.ids[i], self.ds[i]):
-            sink(t, cid, d)
+        outs = self.fw.on_frame(self.ts[i], self.ids[i], self.ds[i])
         j = self.place[i]
         if j >= 0:      # what the chunk's sequence implies after this frame
             ctr, sets = self.raw
@@ -367,6 +376,7 @@ class ChunkPlan:
         self.flushed = i + 1        # on_frame wrote this frame's state itself
         if self._as_planned():
             self.fast = True
+        return outs
 
     # ------------------------------------------------------------------ receive state
 

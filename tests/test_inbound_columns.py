@@ -59,8 +59,10 @@ def both_ways(chunks, cfg=None, before_each=None):
             before_each()
         fw = Firmware(cfg, Codec.from_file())
         sent: list = []
-        n = replay_columns(fw, chunks, period, lambda t, i, d: sent.append((t, i, d)), columnar=columnar)
-        got.append((n, sent, state(fw), fw))
+        batches: list = []      # what a host's NMEA/N2K outputs get: every frame's batch
+        n = replay_columns(fw, chunks, period, lambda t, i, d: sent.append((t, i, d)),
+                           outputs=lambda t, outs: batches.append((t, list(outs))), columnar=columnar)
+        got.append((n, sent, {**state(fw), "batches": batches}, fw))
     return got
 
 
