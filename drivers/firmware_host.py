@@ -85,6 +85,20 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
     it with."""
     on_frame, on_tick = fw.on_frame, fw.on_tick
     planner = ColumnInbound(fw).plan if columnar else None
+
+    def emit(t: int, outs: list) -> None:
+        for c, d in outs:
+            sink(t, c, d)
+        if outputs is not None:
+            outputs(t, outs)
+
+    def ticks_to(t: int, due: int) -> int:
+        """The housekeeping ticks due by host time ``t`` (from deadline ``due``); the next one."""
+        while t >= due:
+            emit(due, on_tick(due))
+            due += period_us
+        return due
+
     next_tick = 0
     gridded = False     # the tick grid is laid from the first frame
     n = 0
@@ -96,39 +110,18 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
         if plan is not None:
             i, m = 0, len(ts)
             while i < m:
-                t = ts[i]
-                while t >= next_tick:
-                    outs = on_tick(next_tick)
-                    for c, d in outs:
-                        sink(next_tick, c, d)
-                    if outputs is not None:
-                        outputs(next_tick, outs)
-                    next_tick += period_us
+                next_tick = ticks_to(ts[i], next_tick)
                 i = plan.run(i, next_tick, sink, outputs)
         for t, cid, data in zip(ts, ids, ds) if plan is None else ():
-            while t >= next_tick:
-                outs = on_tick(next_tick)
-                for c, d in outs:
-                    sink(next_tick, c, d)
-                if outputs is not None:
-                    outputs(next_tick, outs)
-                next_tick += period_us
-            outs = on_frame(t, cid, data)
-            if outs:
-                for c, d in outs:
-                    sink(t, c, d)
-            if outputs is not None:
-                outputs(t, outs)
+            if t >= next_tick:
+                next_tick = ticks_to(t, next_tick)
+            emit(t, on_frame(t, cid, data))
         if progress is not None:
             for k in range(n - n % PROGRESS_EVERY + PROGRESS_EVERY, n + len(ts) + 1, PROGRESS_EVERY):
                 progress(k)
         n += len(ts)
     if gridded:  # one last tick flushes pending low-rate outputs
-        outs = on_tick(next_tick)
-        for c, d in outs:
-            sink(next_tick, c, d)
-        if outputs is not None:
-            outputs(next_tick, outs)
+        emit(next_tick, on_tick(next_tick))
     return n
 
 
