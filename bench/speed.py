@@ -1,7 +1,7 @@
 """Speed: replay throughput with a per-stage profile, the live loop in real time, max frame rate.
 
 Replay: simulated inbound frames (pre-encoded, held in memory) through
-:func:`drivers.firmware_host.replay`; the firmware decodes, checks, mechanizes, filters and encodes
+:func:`drivers.firmware_host.replay_columns` (what ``shipatt replay`` runs); the firmware decodes, checks, mechanizes, filters and encodes
 its outputs (the sink drops them). Variants run interleaved in the same run.
 
 Live: three threads in one process on a python-can ``virtual`` bus: an emulator pacing the
@@ -107,17 +107,27 @@ def sim_frames(duration_s: float, seed: int = 1):
 
 # --------------------------------------------------------------------------- replay
 
+def _columns(frames, size: int):
+    """The frames as ``shipatt replay`` hands them over: chunks of columns (drivers.candump_fast)."""
+    return [([f.t_us for f in part], [f.can_id for f in part], [bytes(f.data) for f in part])
+            for part in (frames[i:i + size] for i in range(0, len(frames), size))]
+
+
 def _replay_once(frames, cfg, profiler: cProfile.Profile | None = None):
-    from drivers.firmware_host import replay
+    # the path of shipatt replay (the column-wise inbound plan, firmware_py/inbound_columns.py),
+    # over frames read beforehand: the figure is the firmware's, not the log reader's
+    from drivers.candump_fast import CHUNK_LINES
+    from drivers.firmware_host import replay_columns
     from firmware_py.codec import Codec
     from firmware_py.loop import Firmware
     fw = Firmware(cfg, Codec.from_file())
     sink = lambda t, c, d: None  # noqa: E731 - outputs are encoded by the firmware, then dropped
+    chunks = _columns(frames, CHUNK_LINES)
     gc.collect()
     if profiler is not None:
         profiler.enable()
     t0 = time.perf_counter()
-    replay(fw, frames, int(round(1e6 / cfg.rates.loop_hz)), sink)
+    replay_columns(fw, chunks, int(round(1e6 / cfg.rates.loop_hz)), sink)
     wall = time.perf_counter() - t0
     if profiler is not None:
         profiler.disable()
@@ -159,6 +169,8 @@ def _stage_of(filename: str, func: str) -> str | None:
     f = filename.replace("\\", "/")
     if f.endswith("firmware_py/codec.py") or f.endswith("firmware_py/e2e.py"):
         return "encode" if ("encode" in func or func == "_frames") else "codec/decode"
+    if f.endswith("firmware_py/inbound.py") or f.endswith("firmware_py/inbound_columns.py"):
+        return "codec/decode"
     if f.endswith("firmware_py/strapdown.py"):
         return "strapdown"
     if any(f.endswith(f"firmware_py/{m}.py") for m in ("alignment", "kalman", "error_model", "measurements")):
