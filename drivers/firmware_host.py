@@ -111,7 +111,7 @@ def replay_columns(fw: Firmware, chunks: Iterable[tuple[list, list, list]], peri
             i, m = 0, len(ts)
             while i < m:
                 next_tick = ticks_to(ts[i], next_tick)
-                i = plan.run(i, next_tick, sink, outputs)
+                i = plan.run(i, next_tick, emit, outputs is not None)
         for t, cid, data in zip(ts, ids, ds) if plan is None else ():
             if t >= next_tick:
                 next_tick = ticks_to(t, next_tick)

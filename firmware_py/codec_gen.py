@@ -61,6 +61,16 @@ class SignalLayout:
         except KeyError:
             raise ValueError(f"signal {self.name}: unit {self.unit!r} has no SI conversion") from None
 
+    @property
+    def si_linear(self) -> tuple[float, float]:
+        """(k, o): a float signal's SI value is ``raw * k + o`` (the unpackers' arithmetic)."""
+        return self.scale * self.si_factor, self.offset * self.si_factor
+
+    @property
+    def range_checked(self) -> bool:
+        """Does the DBC's [min|max] narrow the raw range (so the receiver must check it)?"""
+        return (self.raw_min, self.raw_max) != self.full_range
+
 
 def _raw_limit(phys: float, scale: float, offset: float, up: bool) -> int:
     x = (phys - offset) / scale
@@ -111,7 +121,7 @@ def make_unpacker(layouts: Iterable[SignalLayout], fname: str = "unpack") -> Cal
     outs = []
     for i, s in enumerate(layouts):
         lines.append(f"    r{i} = {_extract_expr(s)}")
-        if (s.raw_min, s.raw_max) != s.full_range:
+        if s.range_checked:
             lines.append(f"    if r{i} < {s.raw_min} or r{i} > {s.raw_max}: return None")
         kind = s.kind
         if kind == "bool":
@@ -119,8 +129,7 @@ def make_unpacker(layouts: Iterable[SignalLayout], fname: str = "unpack") -> Cal
         elif kind == "int":
             outs.append(f"r{i}")
         else:
-            k = s.scale * s.si_factor
-            o = s.offset * s.si_factor
+            k, o = s.si_linear
             outs.append(f"r{i} * {k!r}" + (f" + {o!r}" if o else ""))
     lines.append("    return (" + ", ".join(outs) + ("," if len(outs) == 1 else "") + ")")
     return _compile(fname, "\n".join(lines) + "\n")

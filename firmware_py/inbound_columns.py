@@ -60,8 +60,7 @@ from .e2e import COUNTER_MASK, CRC8_H2F_TABLE
 _CRC = np.array(CRC8_H2F_TABLE, np.uint8)
 _ID_SPACE = 1 << 11             # protocol ids are 11-bit (Codec checks it)
 
-Sink = Callable[[int, int, bytes], None]
-Batches = Callable[[int, list], None] | None     # called with every frame's batch (maybe empty)
+Emit = Callable[[int, list], None]       # the host's: send one frame's (or tick's) batch
 
 
 class _Message:
@@ -74,12 +73,10 @@ class _Message:
         self.size = size                # frames in its set
         self.signals = []
         for s in rx.layouts:            # what codec_gen.make_unpacker generates, as columns
-            checked = (s.raw_min, s.raw_max) != s.full_range
             kind = s.kind
-            k = s.scale * s.si_factor if kind == "float" else 0.0
-            o = s.offset * s.si_factor if kind == "float" else 0.0
+            k, o = s.si_linear if kind == "float" else (0.0, 0.0)
             sb = 1 << (s.length - 1) if s.signed else 0
-            self.signals.append((s.start, s.mask, sb, checked, s.raw_min, s.raw_max, kind, k, o))
+            self.signals.append((s.start, s.mask, sb, s.range_checked, s.raw_min, s.raw_max, kind, k, o))
 
     def unpack(self, v: np.ndarray) -> tuple[list, np.ndarray]:
         """(values per frame as the unpacker's tuples, in range) for the frames ``v`` (uint64)."""
@@ -254,12 +251,12 @@ class ChunkPlan:
 
     # ------------------------------------------------------------------ feeding
 
-    def run(self, i: int, limit_us: int, sink: Sink, outputs: Batches = None) -> int:
+    def run(self, i: int, limit_us: int, emit: Emit, every_batch: bool = False) -> int:
         """Feed the frames from ``i`` whose time is before ``limit_us`` (the next tick; at least
-        frame ``i``) and send what the firmware returns through ``sink``; returns the index of
-        the next frame. ``outputs(t_us, frames)``, if given, gets each frame's batch, empty ones
-        included, in frame order (the host's NMEA/N2K outputs: drivers/outputs.py). The last
-        frame of the chunk writes the receive state back."""
+        frame ``i``) and hand what the firmware returns for each to ``emit(t_us, frames)``;
+        returns the index of the next frame. ``every_batch``: the planned frames' empty batches
+        too, in frame order (a host whose NMEA/N2K outputs are called once per frame:
+        drivers/outputs.py). The last frame of the chunk writes the receive state back."""
         ts = self.ts
         end = bisect_left(ts, limit_us, i)
         if end <= i:
@@ -268,7 +265,7 @@ class ChunkPlan:
         events = self.events
         while i < end:
             if not self.fast:
-                self._send(ts[i], self._by_frame(i), sink, outputs)
+                emit(ts[i], self._by_frame(i))
                 i += 1
                 continue
             while self.ev < len(events) and events[self.ev] < i:
@@ -276,14 +273,10 @@ class ChunkPlan:
             e = events[self.ev] if self.ev < len(events) else self.n
             stop = e if e < end else end
             if stop > i:        # plain frames: each fills its set's slot (written back later)
-                t = ts[stop - 1]
-                fw.stats.frames += stop - i
-                fw._clock_us = t
-                off = fw.time.offset_us
-                fw.codec.time_ref_us = t if off is None else t - off
-                if outputs is not None:     # they sent nothing (the sinks read no firmware state)
+                fw.codec.time_ref_us = self._taken(ts[stop - 1], stop - i)
+                if every_batch:     # they sent nothing (the host's outputs read no firmware state)
                     for j in range(i, stop):
-                        outputs(ts[j], [])
+                        emit(ts[j], [])
                 i = stop
                 continue
             kind = self.kind[e]
@@ -296,39 +289,45 @@ class ChunkPlan:
                 self.raw = self._state()
                 self.fast = False
                 outs = self._by_frame(e)
-            self._send(ts[e], outs, sink, outputs)
+            emit(ts[e], outs)
             i = e + 1
         if i >= self.n:
             self._flush(self.n, self.n)
         return i
 
-    @staticmethod
-    def _send(t: int, outs: list, sink: Sink, outputs: Batches) -> None:
-        for cid, d in outs:
-            sink(t, cid, d)
-        if outputs is not None:
-            outputs(t, outs)
+    def _taken(self, t: int, count: int) -> int:
+        """``count`` frames up to host time ``t`` taken as on_frame takes each (the frame count,
+        the clock); the ship time the codec decodes them against."""
+        fw = self.fw
+        fw.stats.frames += count
+        fw._clock_us = t
+        return fw.time.now(t)
+
+    def _instance(self, q: int):
+        """Chain indices of the set instance that frame ``q`` belongs to, from ``q`` back to its
+        first slot or to the last write-back (earlier slots are in the codec's)."""
+        chain, prev_set, k, flushed = self.chain, self.prev_set, self.k, self.flushed
+        while q >= 0 and chain[q] >= flushed:
+            yield q
+            if k[q] == 0:
+                return
+            q = prev_set[q]
+
+    def _set_state_after(self, j: int) -> tuple[int, int]:
+        """(have, counter) of the codec's set after accepting chain frame ``j`` in sequence."""
+        k = self.k[j]
+        return (0, -1) if k == self.size[j] - 1 else ((1 << (k + 1)) - 1, self.c[j])
 
     def _complete(self, e: int) -> list:
         """Frame ``e`` completes its set: build it and hand it over, as on_frame would."""
         fw = self.fw
-        codec = fw.codec
         t = self.ts[e]
-        fw.stats.frames += 1
-        fw._clock_us = t
-        off = fw.time.offset_us
-        codec.time_ref_us = t if off is None else t - off
+        fw.codec.time_ref_us = self._taken(t, 1)
         j = self.place[e]
         st = self.o.sets[self.si[j]]
-        size = self.size[j]
         parts = list(st.parts)
-        chain, prev_set, flushed, vals = self.chain, self.prev_set, self.flushed, self.vals
-        q = j
-        for slot in range(size - 1, -1, -1):    # this set's frames since the last write-back
-            if q < 0 or chain[q] < flushed:
-                break                           # the rest is in the codec's slots
-            parts[slot] = vals[q]
-            q = prev_set[q]
+        for q in self._instance(j):
+            parts[self.k[q]] = self.vals[q]
         try:
             result = st.build(parts)
         except Exception as exc:   # noqa: BLE001 - as on_frame: counted, flagged, restarted
@@ -347,13 +346,9 @@ class ChunkPlan:
         bus, other nodes): what on_frame does with it, which reads and writes none of the
         inbound receive state (the guard does not watch its id; the codec decodes it against its
         own message and set), so the planned frames before it need no write-back."""
-        fw = self.fw
         t = self.ts[e]
-        fw.stats.frames += 1
-        fw._clock_us = t
         try:
-            off = fw.time.offset_us
-            return fw._decode(t, self.ids[e], self.ds[e], t if off is None else t - off)
+            return self.fw._decode(t, self.ids[e], self.ds[e], self._taken(t, 1))
         except Exception as exc:   # noqa: BLE001 - as on_frame
             self._flush(e, e)
             self._failed(exc)
@@ -370,9 +365,8 @@ class ChunkPlan:
         j = self.place[i]
         if j >= 0:      # what the chunk's sequence implies after this frame
             ctr, sets = self.raw
-            mi, si = self.m[j], self.si[j]
-            ctr[mi] = self.c[j]
-            sets[si] = (0, -1) if self.k[j] == self.size[j] - 1 else ((1 << (self.k[j] + 1)) - 1, self.c[j])
+            ctr[self.m[j]] = self.c[j]
+            sets[self.si[j]] = self._set_state_after(j)
         self.flushed = i + 1        # on_frame wrote this frame's state itself
         if self._as_planned():
             self.fast = True
@@ -399,6 +393,21 @@ class ChunkPlan:
                 return False
         return True
 
+    def _newest(self, frames) -> tuple[dict[int, int], dict[int, int]]:
+        """Chain index of the newest of ``frames`` (chunk indices, oldest first) of each message
+        and of each set."""
+        place, m, si = self.place, self.m, self.si
+        n_msg, n_set = len(self.o.messages), len(self.o.sets)
+        last_msg: dict[int, int] = {}
+        last_set: dict[int, int] = {}
+        for i in reversed(frames):
+            j = place[i]
+            last_msg.setdefault(m[j], j)
+            last_set.setdefault(si[j], j)
+            if len(last_msg) == n_msg and len(last_set) == n_set:
+                break
+        return last_msg, last_set
+
     def _flush(self, upto_codec: int, upto_guard: int) -> None:
         """Write back what on_frame would have left for the frames planned since the last
         write-back, up to (not including) the given indices."""
@@ -406,53 +415,30 @@ class ChunkPlan:
         if upto_codec <= a:
             self.flushed = max(a, upto_codec)
             return
-        place, chain = self.place, self.chain
-        msgs, sets = self.o.messages, self.o.sets
-        c, k, size, si, m, prev_set, vals = self.c, self.k, self.size, self.si, self.m, self.prev_set, self.vals
-        guard = self.fw._inbound
-        last_msg: dict[int, int] = {}
-        last_set: dict[int, int] = {}
-        for i in range(upto_codec - 1, a - 1, -1):      # the newest frame of each message and set
-            j = place[i]
-            if j < 0:
-                continue
-            last_msg.setdefault(m[j], j)
-            last_set.setdefault(si[j], j)
-            if len(last_msg) == len(msgs) and len(last_set) == len(sets):
-                break
+        place, msgs, sets, c = self.place, self.o.messages, self.o.sets, self.c
+        planned = [i for i in range(a, upto_codec) if place[i] >= 0]     # not the foreign ones
+        last_msg, last_set = self._newest(planned)
         for mi, j in last_msg.items():
             msgs[mi].rx.last_counter = c[j]
         for s, j in last_set.items():
             st = sets[s]
-            if k[j] == size[j] - 1:
-                st.have, st.counter = 0, -1
-            else:
-                st.have, st.counter = (1 << (k[j] + 1)) - 1, c[j]
-                q = j
-                while q >= 0 and chain[q] >= a:
-                    st.parts[k[q]] = vals[q]
-                    if k[q] == 0:
-                        break
-                    q = prev_set[q]
-        if upto_guard > a:          # ReplayGuard.accepted for each of them, in order
+            st.have, st.counter = self._set_state_after(j)
+            if st.have:
+                for q in self._instance(j):
+                    st.parts[self.k[q]] = self.vals[q]
+        if upto_guard < upto_codec:     # the codec took the last one, the guard not yet
+            planned = planned[:-1] if planned and planned[-1] >= upto_guard else planned
+            last_msg, last_set = self._newest(planned)
+        if planned:                     # ReplayGuard.accepted for each of them, in order
+            guard = self.fw._inbound
             ts, ids, ds = self.ts, self.ids, self.ds
             seen = guard._seen
-            mine = [i for i in range(a, upto_guard) if place[i] >= 0]     # not the foreign ones
-            for i in mine:
+            for i in planned:
                 seen[ids[i]][ds[i]] = ts[i]
-            guard._fifo.extend([(ts[i], ids[i], ds[i]) for i in mine])
-            gmsg: dict[int, int] = {}
-            gset: dict[int, int] = {}
-            for i in reversed(mine):
-                j = place[i]
-                gmsg.setdefault(m[j], j)
-                gset.setdefault(si[j], j)
-                if len(gmsg) == len(msgs) and len(gset) == len(sets):
-                    break
-            for mi, j in gmsg.items():
+            guard._fifo.extend([(ts[i], ids[i], ds[i]) for i in planned])
+            for mi, j in last_msg.items():
                 guard._last_ctr[msgs[mi].rx.can_id] = c[j]
-            for s, j in gset.items():
+            for s, j in last_set.items():
                 guard._proven[INBOUND_SETS[s]] = c[j]       # every planned frame was new
-            if mine:
-                guard.expire(ts[mine[-1]])
+            guard.expire(ts[planned[-1]])
         self.flushed = upto_codec
