@@ -19,14 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from firmware_py import attitude as att
+from firmware_py import earth
 from firmware_py.alignment import ImuNoise
 from nav_scenario import Scenario, Truth
 
 DEG = math.pi / 180.0
 ARCMIN = DEG / 60.0
 IMU_HZ, MASTER_HZ = 200.0, 50.0
-EARTH_RATE = 7.292115e-5
-R_EARTH = 6378137.0
 MASTER_ATT_SIGMA = 0.005 * DEG
 MASTER_VEL_SIGMA = 0.02
 TAPE_SIGMA_M = 0.05
@@ -55,10 +54,7 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     rng = np.random.default_rng([seed, 4242])
     dt = 1.0 / imu_hz
     t = np.arange(1, int(duration_s * imu_hz) + 1) * dt
-    g = 0.5 / math.sqrt(3.0)            # the mean over each interval: 2-point Gauss quadrature
-    w1, f1 = tr.imu(t - dt * (0.5 - g))
-    w2, f2 = tr.imu(t - dt * (0.5 + g))
-    w, f = 0.5 * (w1 + w2), 0.5 * (f1 + f2)
+    w, f = tr.mean_imu(t, dt)
 
     def triad(scale, misalign):
         m = np.eye(3) + np.diag(rng.normal(0.0, scale, 3))
@@ -80,10 +76,10 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     c = tr.c_nm(tm)
     roll, pitch, heading = att.dcm_to_euler(c)
     v = tr.v_m(tm)
-    w_ie = EARTH_RATE * np.array([0.0, math.cos(sc.lat), math.sin(sc.lat)])
-    w_m = tr.w_nm_m(tm) + np.einsum("nji,j->ni", c, w_ie)
-    lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / master_hz / R_EARTH)
-    lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / master_hz / (R_EARTH * math.cos(sc.lat)))
+    w_m = tr.w_nm_m(tm) + np.einsum("nji,j->ni", c, earth.rate_n(sc.lat))
+    rm, rn = earth.principal_radii(sc.lat, 0.0)
+    lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / master_hz / rm)
+    lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / master_hz / (rn * math.cos(sc.lat)))
     h = tr.heave(tm)
     with open(d / "master.csv", "w") as fh:
         fh.write("t,roll,pitch,heading,ve,vn,vu,lat,lon,h,wx,wy,wz\n")

@@ -133,6 +133,14 @@ class Truth:
         lv = np.einsum("...ij,...j->...i", self.c_nm(t), np.cross(self.w_nm_m(t), self.r))
         return self.v_m(t) + lv
 
+    def mean_imu(self, t_end, dt):
+        """Ideal stern (w_ib^s, f^s) averaged over each interval of ``dt`` ending at ``t_end``
+        (2-point Gauss quadrature): what an IMU reports for the interval."""
+        g = 0.5 / math.sqrt(3.0)
+        w1, f1 = self.imu(t_end - dt * (0.5 - g))
+        w2, f2 = self.imu(t_end - dt * (0.5 + g))
+        return 0.5 * (w1 + w2), 0.5 * (f1 + f2)
+
     def imu(self, t):
         """Ideal stern (w_ib^s, f^s) at times t (stationary Earth-rate terms at fixed lat)."""
         lat = self.sc.lat
@@ -171,10 +179,7 @@ def run(sc: Scenario, cfg: AlignmentConfig | None = None, record_every: int = 1)
     ba = np.array(sc.accel_bias) if sc.accel_bias is not None else rng.normal(0, imu.accel_bias_sigma, 3)
     dt = 1.0 / sc.imu_hz
     t_imu = np.arange(1, int(sc.duration * sc.imu_hz) + 1) * dt
-    # mean rate over each interval: 2-point Gauss quadrature
-    g = 0.5 / math.sqrt(3.0)
-    w1, f1 = truth.imu(t_imu - dt * (0.5 - g))
-    w2, f2 = truth.imu(t_imu - dt * (0.5 + g))
+    w_true, f_true = truth.mean_imu(t_imu, dt)
     if sc.gyro_scale is not None:
         gsc = sc.gyro_scale
     else:   # drawn from the grade's sigmas like real parts (a separate stream: same noise)
@@ -182,13 +187,11 @@ def run(sc: Scenario, cfg: AlignmentConfig | None = None, record_every: int = 1)
         gsc = tuple(r2.normal(0, imu.gyro_scale_sigma, 3)) + tuple(r2.normal(0, imu.gyro_misalign_sigma, 3))
     sx, sy, sz, mxy, mxz, myz = gsc
     S = np.array([[sx, mxy, mxz], [mxy, sy, myz], [mxz, myz, sz]])
-    w_true = 0.5 * (w1 + w2)
-    gyro = w_true + w_true @ S.T + bg + rng.normal(0, imu.gyro_arw / math.sqrt(dt), w1.shape)
-    f_true = 0.5 * (f1 + f2)
+    gyro = w_true + w_true @ S.T + bg + rng.normal(0, imu.gyro_arw / math.sqrt(dt), w_true.shape)
     if sc.accel_scale is not None:
         sx, sy, sz, mxy, mxz, myz = sc.accel_scale
         f_true = f_true + f_true @ np.array([[sx, mxy, mxz], [mxy, sy, myz], [mxz, myz, sz]]).T
-    acc = f_true + ba + rng.normal(0, imu.accel_vrw / math.sqrt(dt), f1.shape)
+    acc = f_true + ba + rng.normal(0, imu.accel_vrw / math.sqrt(dt), f_true.shape)
 
     dtm = 1.0 / sc.master_hz
     t_m = np.arange(0, int(sc.duration * sc.master_hz) + 1) * dtm
