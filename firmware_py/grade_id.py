@@ -6,9 +6,11 @@ costliest on a good unit is a model wider than needed (the grade-free prior: 2-6
 calm water). The white-noise density of the samples is measurable in a few seconds and separates
 the grades by factors of 2-3 (ARW 0.15 / 0.34 / 0.8 deg/sqrt(h), VRW 0.012 / 0.037 / 0.1
 m/s/sqrt(h)); the turn-on errors are not measurable before the filter runs, so the identified
-class's preset (its noise *and* its priors) is what the filter starts with, and the honest-sigma
+class's preset (its noise *and* its priors) is what the filter starts with. The honest-sigma
 machinery (firmware_py/consistency.py, integrity.py) covers a unit whose turn-on errors exceed
-its class (docs/consistency.md says what that costs).
+its class by the field figures, and the grade check (firmware_py/grade_check.py) overrules the
+class once the filter finds them far beyond it (a quiet part that is not calibrated;
+docs/consistency.md says what each costs).
 
 Estimator: the second difference ``d = x[k] - 2 x[k-1] + x[k-2]`` of each axis removes the motion
 (a ship's roll at 0.14 Hz sampled at 200 Hz leaves ``(2 pi f dt)^2 ~ 2e-5`` of its amplitude,
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from .imu_model import IMU_PRESETS, imu_preset
+from .imu_model import IMU_PRESETS, imu_preset, widest_preset
 
 IDENTIFY_S = 2.0            # seconds of samples before the grade is decided
 MIN_SAMPLES = 100
@@ -33,6 +35,7 @@ class GradeIdentifier:
     def __init__(self, identify_s: float = IDENTIFY_S):
         self.identify_us = int(identify_s * 1e6)
         self.grade: str | None = None
+        self.rejected: str | None = None    # the identified grade, once the estimates overrule it
         self.gyro_density = math.nan        # rad/s/sqrt(Hz) (= rad/sqrt(s)), median over axes
         self.accel_density = math.nan       # m/s^2/sqrt(Hz)
         self._a = self._b = None            # the two samples before the newest
@@ -44,6 +47,13 @@ class GradeIdentifier:
     @property
     def ready(self) -> bool:
         return self.grade is not None
+
+    def overrule(self, grade: str) -> None:
+        """What the filter learned says the unit is not of the identified class
+        (firmware_py/grade_check.py): the engine's model is ``grade`` from now on."""
+        if self.rejected is None:
+            self.rejected = self.grade
+        self.grade = grade
 
     def push(self, t_us: int, gyro, accel) -> None:
         if self.grade is not None or t_us <= self._t_last:
@@ -73,7 +83,7 @@ def nearest_grade(gyro_density: float, accel_density: float) -> str:
     e.g. a quantized stuck sensor, counts as the widest class: the safe side)."""
     presets = {g: imu_preset(g) for g in IMU_PRESETS}
     if not (gyro_density > 0.0 and accel_density > 0.0 and math.isfinite(gyro_density + accel_density)):
-        return max(presets, key=lambda g: presets[g].accel_bias_sigma)
+        return widest_preset()
 
     def dist(g: str) -> float:
         m = presets[g]

@@ -152,6 +152,11 @@ IMU_GRADE_CHOICES: tuple[str, ...] = (ADAPTIVE_GRADE, WIDE_GRADE) + IMU_GRADES
 DEFAULT_IMU_GRADE = ADAPTIVE_GRADE
 
 
+def widest_preset() -> str:
+    """The preset with the widest turn-on priors (the safe side where a unit's class is unknown)."""
+    return max(IMU_PRESETS, key=lambda g: IMU_PRESETS[g]().accel_bias_sigma)
+
+
 def imu_preset(grade: str) -> ImuNoise:
     """The model of a preset, or of the ``wide`` prior (``adaptive`` is resolved by the loop's
     grade identification to a preset name first)."""

@@ -7,6 +7,9 @@ sigma + integrity verdict, wired for the loop (issue 13; docs/architecture.md).
   "adaptive"`` only): fed every accepted IMU sample until it has decided; the engine may not
   start before (:attr:`EstimateJudge.may_start`) and starts with the identified preset
   (:meth:`EstimateJudge.alignment_config`);
+* the grade check (:class:`firmware_py.grade_check.GradeCheck`, ``adaptive`` only): fed every
+  filter step; when the turn-on errors the filter learns are far beyond the identified class, the
+  engine's model becomes the ``wide`` prior and the loop aligns again (:meth:`EstimateJudge.check_grade`);
 * the integrity monitor (:class:`firmware_py.integrity.AttitudeIntegrity`): started with each
   engine, fed every filter step.
 
@@ -33,8 +36,9 @@ from __future__ import annotations
 
 from .alignment_config import AlignmentConfig
 from .config import FirmwareConfig
+from .grade_check import GradeCheck
 from .grade_id import GradeIdentifier
-from .imu_model import ADAPTIVE_GRADE
+from .imu_model import ADAPTIVE_GRADE, WIDE_GRADE, widest_preset
 from .integrity import AttitudeIntegrity, IntegrityConfig, IntegrityState
 
 # how far ahead (IMU time, us) a fresh verdict is checked, longest first: a filter period or more
@@ -51,6 +55,8 @@ class EstimateJudge:
         a = cfg.alignment
         self.integrity = AttitudeIntegrity(IntegrityConfig.from_thresholds(cfg.thresholds), a.integrity_monitor)
         self.grade_id = GradeIdentifier() if a.imu_grade == ADAPTIVE_GRADE else None
+        self.grade_check = GradeCheck() if self.grade_id is not None else None
+        self._unchecked = (None, WIDE_GRADE, widest_preset())    # no narrower prior to overrule
         self._memo: tuple | None = None     # (engine, reported sigma)
         # (engine, its filter, its fault count, IMU time from, until, IntegrityState)
         self._verdict: tuple | None = None
@@ -82,9 +88,25 @@ class EstimateJudge:
         self._memo = None
 
     def start(self, ta) -> None:
-        """``ta`` just started: a fresh integrity window."""
+        """``ta`` just started: a fresh integrity window (and grade-check hold)."""
         self.integrity.start(ta)
+        if self.grade_check is not None:
+            self.grade_check.restart()
         self._memo = self._verdict = None
+
+    def check_grade(self, t_us: int, ta) -> str | None:
+        """After a filter step of ``ta``: why the identified grade no longer holds, once it does not
+        (the engine's model is then the ``wide`` prior; the loop aligns again). None otherwise, and
+        always where the grade was configured or already has the widest turn-on priors."""
+        gc, gid = self.grade_check, self.grade_id
+        if gc is None or gid is None or gid.grade in self._unchecked:
+            return None
+        why = gc.step(t_us, ta)
+        if why is None:
+            return None
+        old = gid.grade
+        gid.overrule(WIDE_GRADE)
+        return f"IMU grade {old} overruled: {why}; aligning again with the {WIDE_GRADE} prior"
 
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""

@@ -366,6 +366,11 @@ class Firmware:
             if not getattr(result, "accepted", True):
                 self.stats.rejected_updates += 1
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
+            overruled = self.judge.check_grade(now_us, self.ta)
+            if overruled is not None:
+                self._event(now_us, overruled)
+                self._restart_alignment(now_us, "IMU grade overruled", keep_learned=False)
+                return
             ix, iy, iz = result.innovation[3:6]
             if ix * ix + iy * iy + iz * iz > DIVERGED_ATT * DIVERGED_ATT:
                 if self._diverged_since is None:

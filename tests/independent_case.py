@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +21,7 @@ import numpy as np
 from firmware_py import attitude as att
 from firmware_py import earth
 from firmware_py.alignment import ImuNoise
+from firmware_py.imu_model import G0
 from nav_scenario import Scenario, Truth
 
 DEG = math.pi / 180.0
@@ -95,29 +96,72 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     return Recording(tr, d / "bus.log", d / "config.toml", np.degrees([-a[0, 2], -a[2, 1], a[1, 0]]))
 
 
+def quiet_uncalibrated(noise_grade: str) -> ImuNoise:
+    """A quiet but uncalibrated part (a modern consumer IMU of the ICM-42688 kind): the white noise
+    and in-run instability of ``noise_grade``, the turn-on errors of the issue's consumer field
+    case (10 mg, 3000 ppm, 0.3 deg per misalignment element) and 0.5 deg/s gyro biases. The grade
+    identification reads it as ``noise_grade`` (firmware_py/grade_check.py)."""
+    q, c = getattr(ImuNoise, noise_grade)(), ImuNoise.consumer()
+    return replace(c, gyro_arw=q.gyro_arw, accel_vrw=q.accel_vrw,
+                   gyro_bias_instability=q.gyro_bias_instability,
+                   accel_bias_instability=q.accel_bias_instability,
+                   gyro_bias_sigma=0.5 * DEG, accel_bias_sigma=10e-3 * G0, accel_scale_sigma=3e-3,
+                   gyro_scale_sigma=3e-3, accel_misalign_sigma=0.3 * DEG, gyro_misalign_sigma=0.3 * DEG)
+
+
 def shipatt(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "tools.cli", *args], check=True, capture_output=True, text=True)
 
 
 def import_and_replay(rec: Recording, master_latency_us: int = 10_000) -> Path:
     d = rec.bus_log.parent
-    shipatt("import", str(d / "imu.csv"), str(d / "master.csv"), "-o", str(rec.bus_log),
-            "--master-latency-us", str(master_latency_us))
+    imported(rec, master_latency_us)
     out = d / "out.log"
     shipatt("replay", str(rec.bus_log), "-o", str(out), "--config", str(rec.config))
     return out
+
+
+def imported(rec: Recording, master_latency_us: int = 10_000) -> Path:
+    """``shipatt import`` of the recording's CSV files: the bus log."""
+    d = rec.bus_log.parent
+    shipatt("import", str(d / "imu.csv"), str(d / "master.csv"), "-o", str(rec.bus_log),
+            "--master-latency-us", str(master_latency_us))
+    return rec.bus_log
+
+
+def replay_in_process(rec: Recording) -> tuple[list, object]:
+    """The imported bus log replayed by a Firmware of this process with the recording's
+    configuration (a test may patch the firmware first): (the unit's frames, the firmware)."""
+    from drivers.candump import read_log
+    from drivers.firmware_host import replay
+    from firmware_py.codec import Codec
+    from firmware_py.config import parse_config
+    from bench.common import Frame
+    from firmware_py.loop import Firmware
+
+    cfg = parse_config(rec.config.read_text(), str(rec.config))
+    fw = Firmware(cfg, Codec.from_file())
+    out: list = []
+    replay(fw, list(read_log(imported(rec))), int(round(1e6 / cfg.rates.loop_hz)),
+           lambda t, cid, data: out.append(Frame(t, cid, data)))
+    return out, fw
 
 
 def scored(rec: Recording, out_log: Path, converge_s: float):
     """(error (N,3) deg, reported sigma (N,3) deg, valid fraction) of the valid outputs after
     ``converge_s``, against the truth at STERN_TIME's time of validity."""
     from drivers.candump import read_rx
+    return scored_frames(rec, read_rx(out_log), converge_s)
+
+
+def scored_frames(rec: Recording, frames, converge_s: float):
+    """:func:`scored` of the unit's frames (objects with ``t_us``, ``can_id``, ``data``)."""
     from firmware_py.codec import Codec
     from tools.evaluate import attitude_errors
     from tools.listen import Receiver
 
     rx = Receiver(Codec.from_file())
-    for fr in read_rx(out_log):
+    for fr in frames:
         rx.on_frame(fr.t_us, fr.can_id, fr.data)
     outs = [o for _, o in rx.outputs]
     tov = np.array([o.tov_us for o in outs]) / 1e6

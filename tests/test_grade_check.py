@@ -1,0 +1,96 @@
+"""The grade check (firmware_py/grade_check.py): a unit whose turn-on errors the filter finds far
+beyond the identified class is aligned again with the ``wide`` prior.
+
+The failure it prevents: a quiet but uncalibrated part (an ADIS16465's noise, consumer turn-on
+errors) is identified by its noise as an ADIS16465 and run with that class's priors; at sea its
+heading and pitch were 0.35-0.44 deg off while it reported 0.04-0.06 deg, valid beyond 3 sigma
+for the whole run (independent simulator, docs/consistency.md phase 15)."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from firmware_py import grade_check
+from firmware_py.alignment_config import AlignmentConfig
+from firmware_py.error_model import StateLayout
+from firmware_py.grade_check import HOLD_US, OUTLIER_SIGMA, GradeCheck, turn_on_outlier
+from firmware_py.imu_model import G0, ImuNoise
+from firmware_py.sensor_errors import SensorErrors
+
+DEG = math.pi / 180.0
+
+
+def engine(errors: SensorErrors, sd: float = 1e-9, imu: ImuNoise | None = None):
+    """What turn_on_outlier reads of an engine: configuration, layout, learned values, P."""
+    cfg = AlignmentConfig(imu=imu or ImuNoise.adis16465())
+    layout = StateLayout.from_config(cfg)
+    return SimpleNamespace(cfg=cfg, layout=layout, errors=errors,
+                           kf=SimpleNamespace(P=np.eye(layout.n) * sd * sd))
+
+
+def test_a_gyro_bias_far_beyond_the_class_is_the_outlier():
+    imu = ImuNoise.adis16465()
+    e = replace(SensorErrors(), gyro_bias=(0.0, -8.0 * imu.gyro_bias_sigma, 1.0 * imu.gyro_bias_sigma))
+    r, name = turn_on_outlier(engine(e))
+    assert r == pytest.approx(8.0) and name == "gyro_bias[1]"
+
+
+def test_a_value_the_filter_is_not_sure_of_does_not_count():
+    imu = ImuNoise.adis16465()
+    e = replace(SensorErrors(), gyro_bias=(0.0, 8.0 * imu.gyro_bias_sigma, 0.0))
+    # the filter's own sd is 3x the value: not significant
+    assert turn_on_outlier(engine(e, sd=3.0 * 8.0 * imu.gyro_bias_sigma)) == (0.0, "")
+
+
+def test_the_accelerometer_bias_is_judged_against_the_field_figure():
+    # 12 mg on an ADIS16465 is 6 sigma of its 2 mg prior but 2.4 of the 5 mg real units have
+    e = replace(SensorErrors(), accel_bias=(12e-3 * G0, 0.0, 0.0))
+    r, name = turn_on_outlier(engine(e))
+    assert r == pytest.approx(12.0 / 5.0) and name == "accel_bias[0]"
+    no_field = replace(ImuNoise.adis16465(), accel_bias_field_sigma=0.0)
+    assert turn_on_outlier(engine(e, imu=no_field))[0] == pytest.approx(6.0)
+
+
+def test_the_installation_is_not_the_class():
+    # a lever arm or a mounting far from the configured one is not a turn-on error
+    e = replace(SensorErrors(), lever_arm=(30.0, 5.0, 2.0), delay=0.05)
+    assert turn_on_outlier(engine(e)) == (0.0, "")
+
+
+def test_the_outlier_must_hold():
+    imu = ImuNoise.adis16465()
+    far = engine(replace(SensorErrors(), gyro_bias=(0.0, 0.0, 1.5 * OUTLIER_SIGMA * imu.gyro_bias_sigma)))
+    near = engine(SensorErrors())
+    gc = GradeCheck()
+    assert gc.step(0, far) is None
+    assert gc.step(HOLD_US - 1, far) is None
+    assert gc.step(HOLD_US, near) is None              # back inside: the hold starts again
+    assert gc.step(HOLD_US + 1, far) is None
+    why = gc.step(2 * HOLD_US + 1, far)
+    assert why is not None and "gyro_bias[2]" in why
+
+
+@pytest.mark.slow
+@pytest.mark.interpreted_only      # patches the module's threshold for the run without the check
+def test_quiet_uncalibrated_unit_is_aligned_again_with_an_honest_sigma(tmp_path, monkeypatch):
+    from independent_case import quiet_uncalibrated, record, replay_in_process, scored_frames
+
+    rec = record(tmp_path / "quiet", 1, "consumer", 150.0, imu=quiet_uncalibrated("adis16465"))
+    frames, fw = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, 60.0)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    assert fw.grade_id.rejected == "adis16465" and fw.grade_id.grade == "wide"
+    assert any("IMU grade adis16465 overruled: gyro_bias" in text for _, text in fw.events)
+    assert valid > 0.9 and np.all(inside >= 0.99), inside
+
+    # without the check: the ADIS16465's priors, the sigma a fifth of the error
+    monkeypatch.setattr(grade_check, "OUTLIER_SIGMA", math.inf)
+    frames, fw = replay_in_process(rec)
+    err, sig, _ = scored_frames(rec, frames, 60.0)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
+    assert inside[2] < 0.5, inside        # heading: the case rotation, 0.45 deg against 0.04
