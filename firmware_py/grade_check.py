@@ -47,31 +47,38 @@ IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "acc
 _IMU_BLOCKS = tuple(b for b in BLOCKS if b.param in IMU_ERROR_PARAMS)
 
 
-def turn_on_outlier(ta) -> tuple[float, str]:
-    """(ratio, state name) of the IMU turn-on estimate of the running engine ``ta`` that is
-    farthest from zero in its class's prior sigmas, among those more than :data:`SIGNIFICANCE` of
-    the filter's own sd from zero; (0.0, "") if none is."""
-    cfg, L, e = ta.cfg, ta.layout, ta.errors
-    P = ta.kf.P
+def _plan(ta) -> list[tuple[str, int, int, float, str]]:
+    """Per IMU turn-on state of ``ta``'s layout: (SensorErrors field, element, index in P, the
+    class's prior variance, name). Fixed for an engine (its configuration and layout are)."""
+    cfg, L = ta.cfg, ta.layout
     excess = cfg.imu.accel_bias_excess_var
-    best, name = 0.0, ""
+    plan = []
     for b in _IMU_BLOCKS:
         s = getattr(L, b.name)
         if s is None:
             continue
-        prior = b.variance(cfg)
-        values = getattr(e, b.param)
-        for k in range(b.size):
-            v = abs(float(values[k]))
-            p_ii = float(P[s.start + k, s.start + k])
-            if v * v <= SIGNIFICANCE * SIGNIFICANCE * max(p_ii, 0.0):
-                continue
-            var = prior[k] + (excess if b.name == "nabla" else 0.0)
-            if var <= 0.0:
-                continue
-            r = v / math.sqrt(var)
-            if r > best:
-                best, name = r, f"{b.param}[{k}]"
+        for k, var in enumerate(b.variance(cfg)):
+            var = var + (excess if b.name == "nabla" else 0.0)
+            if var > 0.0:
+                plan.append((b.param, k, s.start + k, var, f"{b.param}[{k}]"))
+    return plan
+
+
+def turn_on_outlier(ta, plan: list | None = None) -> tuple[float, str]:
+    """(ratio, state name) of the IMU turn-on estimate of the running engine ``ta`` that is
+    farthest from zero in its class's prior sigmas, among those more than :data:`SIGNIFICANCE` of
+    the filter's own sd from zero; (0.0, "") if none is. ``plan``: :func:`_plan` of ``ta``, if the
+    caller keeps it."""
+    e = ta.errors
+    p_diag = ta.kf.P.diagonal().tolist()
+    best, name = 0.0, ""
+    sig2 = SIGNIFICANCE * SIGNIFICANCE
+    for param, k, i, var, label in (plan if plan is not None else _plan(ta)):
+        v = float(getattr(e, param)[k])
+        v2 = v * v
+        if v2 <= sig2 * p_diag[i] or v2 <= best * best * var:
+            continue
+        best, name = math.sqrt(v2 / var), label
     return best, name
 
 
@@ -80,13 +87,17 @@ class GradeCheck:
 
     def __init__(self) -> None:
         self._since: int | None = None
+        self._plan: tuple | None = None     # (engine, its _plan)
 
     def restart(self) -> None:
         """A new engine: the hold starts again."""
         self._since = None
 
     def step(self, t_us: int, ta) -> str | None:
-        r, name = turn_on_outlier(ta)
+        p = self._plan
+        if p is None or p[0] is not ta:
+            p = self._plan = (ta, _plan(ta))
+        r, name = turn_on_outlier(ta, p[1])
         if r <= OUTLIER_SIGMA:
             self._since = None
             return None
