@@ -23,6 +23,54 @@ from firmware_py.kalman import FILTERS as KALMAN_FILTERS
 SCENARIOS = ("paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
              "ship-flexure", "ship-dropouts")
 GRADES = IMU_GRADES                     # every firmware IMU preset
+
+
+def add_cell_arguments(ap, scenarios: str, grades: str, seeds: int, duration_s: float) -> None:
+    """The options every per-cell bench script takes: --scenarios, --grades, --seeds, --duration,
+    --jobs (their defaults the script's)."""
+    ap.add_argument("--scenarios", default=scenarios)
+    ap.add_argument("--grades", default=grades)
+    ap.add_argument("--seeds", type=int, default=seeds)
+    ap.add_argument("--duration", type=float, default=duration_s)
+    ap.add_argument("--jobs", type=int, default=2)
+
+
+def parse_cells(ap, argv, prog: str):
+    """``ap.parse_args(argv)`` and :func:`cells_from_args`: (options, scenarios, grades), or None
+    after the one line on stderr that names the bad option."""
+    import sys
+
+    a = ap.parse_args(argv)
+    try:
+        scenarios, grades = cells_from_args(a)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None
+    return a, scenarios, grades
+
+
+def cells_from_args(a) -> tuple[list[str], list[str]]:
+    """The scenarios and grades of :func:`add_cell_arguments`' parsed options, the seeds, the
+    duration and (where the script has one) the convergence window checked; ValueError naming the
+    option (the bench scripts print it as their one line)."""
+    from tools.sim.scenarios import get_scenario
+
+    scenarios = [s for s in a.scenarios.split(",") if s]
+    grades = [g for g in a.grades.split(",") if g]
+    for s in scenarios:
+        try:
+            get_scenario(s)
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"--scenarios: {exc}") from None
+    bad = [g for g in grades if g not in GRADES]
+    if bad:
+        raise ValueError(f"--grades: unknown {', '.join(bad)}; known: {', '.join(GRADES)}")
+    if a.seeds < 1 or not a.duration > 0:
+        raise ValueError("need --seeds >= 1 and --duration > 0")
+    converge = getattr(a, "converge", None)
+    if converge is not None and not 0 <= converge < a.duration:
+        raise ValueError("need 0 <= --converge < --duration")
+    return scenarios, grades
 FILTERS = KALMAN_FILTERS                # every filter engine
 FREE = "free-inertial"
 EXTENSION_KEYS = ("estimate_lever_arm", "estimate_mounting", "estimate_delay", "estimate_flexure")

@@ -149,3 +149,24 @@ def run_main(prog: str, main, argv: Sequence[str] | None = None) -> int:
             raise
         print(f"{prog}: {line}", file=sys.stderr)
         return 2
+
+
+def write_report(prog: str, path: str | None, text: str, json_doc=None) -> int:
+    """A bench script's result: ``text`` to ``path`` (and ``json_doc`` beside it as .json) if a
+    path was given, then to stdout. 0, or 2 after one line naming the file that could not be
+    written."""
+    import json
+    import sys
+
+    if path:
+        try:
+            with open(path, "w") as fh:
+                fh.write(text)
+            if json_doc is not None:
+                with open(path.rsplit(".", 1)[0] + ".json", "w") as fh:
+                    json.dump(json_doc, fh, indent=1)
+        except OSError as exc:
+            print(f"{prog}: -o {path}: {exc.strerror}", file=sys.stderr)
+            return 2
+    sys.stdout.write(text)
+    return 0

@@ -23,15 +23,15 @@ no files but ``-o`` (written next to a .json of the same rows).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from bench.accuracy import GRADES, consistency_config, replay_outputs, simulated_case
-from bench.common import machine_info, machine_markdown
+from bench.accuracy import (GRADES, add_cell_arguments, consistency_config, parse_cells, replay_outputs,
+                            simulated_case)
+from bench.common import machine_info, machine_markdown, write_report
 from firmware_py.consistency import honest_sigma
 
 AXES = ("roll", "pitch", "heading")
@@ -155,48 +155,21 @@ def markdown(rows: list[dict], command: str, machine: str) -> str:
 
 def main(argv=None) -> int:
     from tools.jobs import run_jobs
-    from tools.sim.scenarios import get_scenario
 
     ap = argparse.ArgumentParser(prog="python -m bench.sigma_budget", description=__doc__.split("\n")[0])
-    ap.add_argument("--scenarios", default="ship-ss2,ship-ss5,ship-harbour")
-    ap.add_argument("--grades", default=",".join(GRADES))
-    ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--duration", type=float, default=180.0)
+    add_cell_arguments(ap, "ship-ss2,ship-ss5,ship-harbour", ",".join(GRADES), 20, 180.0)
     ap.add_argument("--converge", type=float, default=60.0)
-    ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("-o", "--output", help="markdown file (a .json of the rows is written beside it)")
-    a = ap.parse_args(argv)
-    scenarios = [s for s in a.scenarios.split(",") if s]
-    grades = [g for g in a.grades.split(",") if g]
-    for s in scenarios:
-        try:
-            get_scenario(s)
-        except (KeyError, ValueError) as exc:
-            print(f"sigma_budget: --scenarios: {exc}", file=sys.stderr)
-            return 2
-    bad = [g for g in grades if g not in GRADES]
-    if bad:
-        print(f"sigma_budget: --grades: unknown {', '.join(bad)}; known: {', '.join(GRADES)}", file=sys.stderr)
+    got = parse_cells(ap, argv, "sigma_budget")
+    if got is None:
         return 2
-    if a.seeds < 1 or a.duration <= a.converge or a.converge < 0:
-        print("sigma_budget: need --seeds >= 1 and 0 <= --converge < --duration", file=sys.stderr)
-        return 2
+    a, scenarios, grades = got
     jobs = [(s, g, k, a.duration, a.converge) for s in scenarios for g in grades for k in range(1, a.seeds + 1)]
     runs = [r for r in run_jobs(budget_job, jobs, workers=a.jobs) if r is not None]
     rows = cell_rows(runs)
     command = "python -m bench.sigma_budget " + " ".join(argv if argv is not None else sys.argv[1:])
     text = markdown(rows, command, "Machine: " + machine_markdown(machine_info()) + "  ")
-    if a.output:
-        try:
-            with open(a.output, "w") as fh:
-                fh.write(text)
-            with open(a.output.rsplit(".", 1)[0] + ".json", "w") as fh:
-                json.dump(dict(rows=rows, runs=[asdict(r) for r in runs]), fh, indent=1)
-        except OSError as exc:
-            print(f"sigma_budget: -o {a.output}: {exc.strerror}", file=sys.stderr)
-            return 2
-    sys.stdout.write(text)
-    return 0
+    return write_report("sigma_budget", a.output, text, dict(rows=rows, runs=[asdict(r) for r in runs]))
 
 
 if __name__ == "__main__":

@@ -16,8 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.accuracy import GRADES, replay_outputs, simulated_case, consistency_config
-from bench.common import machine_info, machine_markdown
+from bench.accuracy import add_cell_arguments, consistency_config, parse_cells, replay_outputs, simulated_case
+from bench.common import machine_info, machine_markdown, write_report
 
 SAMPLE_US = 500_000
 
@@ -60,31 +60,15 @@ def markdown(rows: list[dict], command: str, machine: str, threshold: float) -> 
 def main(argv=None) -> int:
     from firmware_py.grade_check import OUTLIER_SIGMA
     from tools.jobs import run_jobs
-    from tools.sim.scenarios import get_scenario
 
     ap = argparse.ArgumentParser(prog="python -m bench.turn_on_outliers", description=__doc__.split("\n")[0])
-    ap.add_argument("--scenarios", default="ship-ss2,ship-ss5,ship-harbour,ship-thermal,paper-vehicle-2")
-    ap.add_argument("--grades", default="adis16465,adis16470")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--duration", type=float, default=180.0)
-    ap.add_argument("--jobs", type=int, default=2)
+    # the grades the check applies to (the widest class has nothing wider to go to)
+    add_cell_arguments(ap, "ship-ss2,ship-ss5,ship-harbour,ship-thermal,paper-vehicle-2", "adis16465,adis16470", 3, 180.0)
     ap.add_argument("-o", "--output", help="markdown file")
-    a = ap.parse_args(argv)
-    scenarios = [s for s in a.scenarios.split(",") if s]
-    grades = [g for g in a.grades.split(",") if g]
-    for s in scenarios:
-        try:
-            get_scenario(s)
-        except (KeyError, ValueError) as exc:
-            print(f"turn_on_outliers: --scenarios: {exc}", file=sys.stderr)
-            return 2
-    bad = [g for g in grades if g not in GRADES]
-    if bad:
-        print(f"turn_on_outliers: --grades: unknown {', '.join(bad)}; known: {', '.join(GRADES)}", file=sys.stderr)
+    got = parse_cells(ap, argv, "turn_on_outliers")
+    if got is None:
         return 2
-    if a.seeds < 1 or not a.duration > 0:
-        print("turn_on_outliers: need --seeds >= 1 and --duration > 0", file=sys.stderr)
-        return 2
+    a, scenarios, grades = got
     jobs = [(s, g, k, a.duration) for s in scenarios for g in grades for k in range(1, a.seeds + 1)]
     rows = list(run_jobs(outlier_job, jobs, workers=a.jobs))
     command = "python -m bench.turn_on_outliers " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -92,15 +76,7 @@ def main(argv=None) -> int:
     text += "\n| scenario | grade | seed | outlier | state | at s |\n|---|---|---|---|---|---|\n" + "".join(
         f"| {r['scenario']} | {r['grade']} | {r['seed']} | {r['outlier']:.2f} | {r['state']} | {r['at_s']} |\n"
         for r in rows)
-    if a.output:
-        try:
-            with open(a.output, "w") as fh:
-                fh.write(text)
-        except OSError as exc:
-            print(f"turn_on_outliers: -o {a.output}: {exc.strerror}", file=sys.stderr)
-            return 2
-    sys.stdout.write(text)
-    return 0
+    return write_report("turn_on_outliers", a.output, text)
 
 
 if __name__ == "__main__":
