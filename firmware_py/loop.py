@@ -24,6 +24,7 @@ asks for the learned one (:meth:`Firmware.calibration`): the firmware itself doe
 from __future__ import annotations
 
 import math
+from dataclasses import replace as dc_replace
 
 from .alignment import MasterMeasurement, TransferAlignment
 from .codec import Codec, Rejection
@@ -38,6 +39,8 @@ from .learned_calibration import LearnedCalibration
 from .loop_stats import FirmwareStats, LoopHealth
 from .modes import ModeMachine
 from .output_schedule import OutputScheduler
+from .quat import euler2q, q2euler
+from .rate_mounting import RateMounting
 from .ship_time import ShipTimeBase, TimeVerdict
 from .status_flags import StatusFlags
 
@@ -105,6 +108,10 @@ class Firmware:
         self.imu_gate = ImuGate()
         self._imu_back_rejects = 0
         self._diverged_since: int | None = None
+        # the mounting from the angular rates (a unit installed far off its configured axes) and,
+        # once it has restarted the alignment, the mounting the engines start from
+        self.rate_mounting = RateMounting()
+        self._start_q_ms: tuple | None = None
         self._inbound = ReplayGuard(codec)           # replayed frames out, genuine repeats in (inbound.py)
         self.flags = StatusFlags()      # FAULT: a filter reset or internal error: invalid outputs for a while
         self._last_imu_rx_us: int | None = None
@@ -348,6 +355,9 @@ class Firmware:
             rate_body=m.rate_body if m.rate_valid else None,
             vel_sigma=m.vel_sigma or None, att_sigma=m.roll_pitch_sigma or None,
             heading_sigma=m.heading_sigma or None)
+        if m.rate_valid and self._last_imu is not None and not self.rate_mounting.done:
+            if self._rate_mounting(now_us, m):
+                return
         if self.ta is None:
             self._try_start(now_us, meas)
             return
@@ -401,16 +411,37 @@ class Firmware:
         if self.modes.mode is Mode.COARSE:
             self._set_mode(now_us, Mode.FINE, "first filter update")
 
+    def _rate_mounting(self, now_us: int, m: MasterNav) -> bool:
+        """Feed the rate-mounting check one pair; True if its answer restarted the alignment."""
+        rm = self.rate_mounting
+        assert self._last_imu is not None
+        rm.add(m.tov_us, m.rate_body, self._last_imu.gyro)
+        if not rm.done or rm.q_ms is None:
+            return False
+        running = self.ta.errors.q_ms if self.ta is not None else euler2q(*self.cfg.alignment.mounting_rad())
+        off = rm.gross_offset(running)
+        if off is None:
+            return False
+        self._start_q_ms = rm.q_ms
+        r, p, h = (math.degrees(a) for a in q2euler(rm.q_ms))
+        self._event(now_us, f"mounting from the angular rates {math.degrees(off):.0f} deg from the one the filter runs: "
+                            f"aligning again from mounting_deg = [{r:.1f}, {p:.1f}, {(h + 180.0) % 360.0 - 180.0:.1f}]")
+        self._restart_alignment(now_us, "installation far from the configured mounting", keep_learned=False)
+        return True
+
     def _try_start(self, now_us: int, meas: MasterMeasurement) -> None:
         if self._last_imu is None or self._position is None:
             return
         if not self.judge.may_start:               # a few seconds of samples first (adaptive grade)
             return
         self.ta = self.cal.engine(now_us, self.judge.alignment_config())
+        if self._start_q_ms is not None:
+            self.ta.errors = dc_replace(self.ta.errors, q_ms=self._start_q_ms)
         p = self._position
         self.ta.start(self._last_imu.tov_us, meas, p.lat, p.lon, p.height)
         self.judge.start(self.ta)
-        self._set_mode(now_us, Mode.COARSE, "attitude from the master and the configured mounting")
+        self._set_mode(now_us, Mode.COARSE, "attitude from the master and the "
+                       + ("configured mounting" if self._start_q_ms is None else "mounting from the angular rates"))
 
     # ------------------------------------------------------------------ modes
 

@@ -42,15 +42,18 @@ class Recording:
 
 def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
            heave_m=0.5, speed=8.0, imu_hz: float = IMU_HZ, master_hz: float = MASTER_HZ,
-           increments: bool = False, imu: ImuNoise | None = None) -> Recording:
+           increments: bool = False, imu: ImuNoise | None = None,
+           mounting_deg: tuple | None = None) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
-    errors are drawn from ``imu``'s figures (default: the ``grade`` preset's)."""
+    errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
+    the unit's true mounting (roll, pitch, heading; the configuration always says 0)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
                   flex_static=(2 * ARCMIN, 0.5 * ARCMIN, 1 * ARCMIN),
-                  flex_sigma=(1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN))
+                  flex_sigma=(1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN),
+                  **({} if mounting_deg is None else {"mounting": tuple(m * DEG for m in mounting_deg)}))
     tr = Truth(sc)
     rng = np.random.default_rng([seed, 4242])
     dt = 1.0 / imu_hz
