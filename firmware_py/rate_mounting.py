@@ -30,22 +30,30 @@ WINDOW_US = 10_000_000          # master sets with rates over this much master t
 MIN_PAIRS = 100
 # the second singular value against the first: both directions of motion must be present
 MIN_SPREAD = 0.05
+# the share of the master's rate variance the solved rotation must explain. A flat calm leaves
+# the rates in the noise, whose best rotation is a random one that explains nothing: both sets'
+# noise stays in the residual (independent noise of equal size, 3000 windows of 100 pairs: at most
+# -0.33). A harbour's 0.5 deg roll explains 0.76 (single gyro samples against the master's
+# rates), a sea's 0.998.
+MIN_EXPLAINED = 0.5
 # a solution this far from the mounting the filter runs is an installation error that the
 # small-angle filter cannot recover (re-anchoring covers up to ~20 deg: docs/consistency.md)
 GROSS_RAD = math.radians(30.0)
 
 
 class RateMounting:
-    """Pair each master set's body rate with the stern gyro sample just before its time of
-    validity; after :data:`WINDOW_US`, :attr:`q_ms` is the solved mounting (or stays None when
-    the motion did not have two directions)."""
+    """Pair each master set's body rate with the newest stern gyro sample; at the end of each
+    :data:`WINDOW_US` window, solve. A window whose motion has two directions and whose rotation
+    explains the rates decides (:attr:`done`, :attr:`q_ms`); any other is dropped and the next
+    window tried."""
 
     def __init__(self) -> None:
         self._pairs: list[tuple[tuple, tuple]] = []
         self._t0: int | None = None
         self.done = False
         self.q_ms: tuple | None = None
-        self.spread = 0.0
+        self.spread = 0.0               # of the last window solved
+        self.explained = 0.0
 
     def add(self, tov_us: int, master_rate, stern_rate) -> None:
         if self.done:
@@ -57,20 +65,23 @@ class RateMounting:
             self._solve()
 
     def _solve(self) -> None:
-        self.done = True
         m = np.array([p[0] for p in self._pairs], float)
         s = np.array([p[1] for p in self._pairs], float)
         self._pairs = []
+        self._t0 = None
         m -= m.mean(axis=0)
         s -= s.mean(axis=0)
         b = m.T @ s
+        if not np.all(np.isfinite(b)):
+            return
         u, sv, vt = np.linalg.svd(b)
         self.spread = float(sv[1] / sv[0]) if sv[0] > 0.0 else 0.0
-        if not (self.spread >= MIN_SPREAD and np.all(np.isfinite(b))):
-            return
-        d = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(u @ vt)))])
-        q = dcm_to_quat(u @ d @ vt)
-        self.q_ms = tuple(float(c) for c in q)
+        c = u @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(u @ vt)))]) @ vt
+        total = float(np.sum(m * m))
+        self.explained = 1.0 - float(np.sum((m - s @ c.T) ** 2)) / total if total > 0.0 else 0.0
+        if self.spread >= MIN_SPREAD and self.explained >= MIN_EXPLAINED:
+            self.done = True
+            self.q_ms = tuple(float(x) for x in dcm_to_quat(c))
 
     def gross_offset(self, q_ms) -> float | None:
         """The angle from ``q_ms`` to the solved mounting, rad, if it is beyond :data:`GROSS_RAD`

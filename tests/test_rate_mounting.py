@@ -57,8 +57,22 @@ def test_one_direction_of_motion_decides_nothing():
     rng = np.random.default_rng(2)
     rm = RateMounting()
     feed(rm, euler_to_dcm(0.0, 0.0, 90 * DEG), ship_rates(600, 0.02, rng, axes=(0,)), rng, noise=0.0)
-    assert rm.done and rm.q_ms is None and rm.spread < rate_mounting.MIN_SPREAD
+    assert not rm.done and rm.q_ms is None and rm.spread < rate_mounting.MIN_SPREAD
     assert rm.gross_offset(euler2q(0.0, 0.0, 0.0)) is None
+
+
+def test_a_flat_calm_decides_nothing_and_a_later_window_does():
+    # rates in the gyro noise alone: the best rotation of two noise sets is a random one
+    rng = np.random.default_rng(3)
+    c_ms = euler_to_dcm(0.0, 0.0, 90 * DEG)
+    rm = RateMounting()
+    n = int(WINDOW_US / 20_000) + 1
+    feed(rm, c_ms, 0.001 * ship_rates(n, 0.02, rng), rng, noise=0.05)
+    assert not rm.done and rm.q_ms is None and rm.explained < rate_mounting.MIN_EXPLAINED
+    # the sea gets up: the next window decides
+    for k, w in enumerate(ship_rates(n, 0.02, rng)):
+        rm.add((n + k) * 20_000, c_ms @ w, w + rng.normal(0.0, 0.01 * DEG, 3))
+    assert rm.done and rm.gross_offset(euler2q(0.0, 0.0, 0.0)) == pytest.approx(90 * DEG, abs=0.01)
 
 
 @pytest.mark.slow
