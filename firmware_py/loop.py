@@ -418,7 +418,7 @@ class Firmware:
         rm.add(m.tov_us, m.rate_body, self._last_imu.gyro)
         if not rm.done or rm.q_ms is None:
             return False
-        running = self.ta.errors.q_ms if self.ta is not None else euler2q(*self.cfg.alignment.mounting_rad())
+        running = self.ta.errors.q_ms if self.ta is not None else euler2q(*self.cfg.alignment.mounting_rad)
         off = rm.gross_offset(running)
         if off is None:
             return False

@@ -92,3 +92,23 @@ def test_unit_installed_90_deg_off_aligns_from_the_rates(tmp_path, monkeypatch):
     frames, fw = replay_in_process(rec)
     err, sig, valid = scored_frames(rec, frames, 30.0)
     assert valid < 0.2 and len(err) > 0 and np.max(np.abs(err[:, 2])) > 45.0
+
+
+def test_a_gross_answer_before_any_engine_runs_is_judged_against_the_configured_mounting():
+    # the rate window can close while no engine runs (waiting for a master set after a restart):
+    # the answer is then compared with the configured mounting, and the next engine starts from it
+    from firmware_py.codec import Codec
+    from firmware_py.config import default_config
+    from firmware_py.frames import ImuSample, MasterNav
+    from firmware_py.loop import Firmware
+
+    fw = Firmware(default_config(), Codec.from_file())
+    assert fw.ta is None
+    q90 = euler2q(0.0, 0.0, 90 * DEG)
+    fw.rate_mounting.done, fw.rate_mounting.q_ms = True, q90
+    fw._last_imu = ImuSample(tov_us=1_000_000, gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 9.8))
+    m = MasterNav(tov_us=1_000_000, vel_enu=(0.0, 0.0, 0.0), roll=0.0, pitch=0.0, heading=0.0,
+                  rate_body=(0.0, 0.0, 0.0))
+    assert fw._rate_mounting(1_000_000, m)
+    assert fw._start_q_ms == q90
+    assert any("mounting from the angular rates 90 deg" in text for _, text in fw.events)
