@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from .attitude import dcm_to_quat
-from .quat import qconj, qmul, q2rv
+from .reanchor import rotation_angle
 
 WINDOW_US = 10_000_000          # master sets with rates over this much master time decide it
 MIN_PAIRS = 100
@@ -88,6 +88,5 @@ class RateMounting:
         (else, or while not solved, None)."""
         if self.q_ms is None:
             return None
-        x, y, z = q2rv(qmul(qconj(q_ms), self.q_ms))
-        a = math.sqrt(x * x + y * y + z * z)
+        a = rotation_angle(q_ms, self.q_ms)
         return a if a > GROSS_RAD else None
