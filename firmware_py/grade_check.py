@@ -30,11 +30,25 @@ figure (ADIS16465 gyro biases 0.1-0.15 deg/s against the preset's 0.05). The lar
 genuine ADIS units was 3.3 sigma over 9 scenarios x 3 seeds x 180 s (``python -m
 bench.turn_on_outliers``; docs/consistency.md). 6 sigma leaves nearly twice that. The quiet
 consumer part's gyro biases (0.5 deg/s, 10 sigma of the ADIS16465) cross it 8-13 s after the start.
+
+**The misalignment evidence** (:func:`misalignment_evidence`, phase 17). The same quiet part with an
+ADIS16470's noise is identified as an ADIS16470, whose figures are 2.5-4x wider: its turn-on errors
+are then 2.5-3 class sigmas each, inside what single genuine estimates reach. What tells it apart
+is that *all* its misalignment elements are three times the class's figure. The class's
+misalignment figure is also what the sigma of the unobservable case rotation rests on, so it is the
+one to test. Under the class, an estimate the filter has learned is distributed N(0, P0 - P)
+(the prior less what is still unknown), so the sum of v^2 / (P0 - P) over the misalignment
+elements the filter has learned (P below :data:`OBSERVED` of P0) is chi-square with as many degrees
+of freedom. Its survival probability below :data:`FALSE_ALARM` for :data:`HOLD_US` rejects the
+class. Genuine units reached 0.013 (60 runs, both simulators); quiet ADIS16470-noise parts 1e-7 to
+1e-10, at sea after about 60 s. A unit whose learned elements happen to be small is not caught: its
+case rotation cannot be told from the data (docs/consistency.md, "Phase 17").
 """
 from __future__ import annotations
 
 import math
 
+from .kalman import chi2_sf
 from .state_blocks import BLOCKS
 
 OUTLIER_SIGMA = 6.0         # a turn-on estimate this many class sigmas from zero ...
@@ -45,6 +59,12 @@ HOLD_US = 5_000_000         # ... for this long (a manoeuvre moves an estimate f
 IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "accel_rotation",
                     "gyro_gsens")
 _IMU_BLOCKS = tuple(b for b in BLOCKS if b.param in IMU_ERROR_PARAMS)
+# the misalignment elements of the error model, per SensorErrors field: the symmetric off-diagonal
+# terms of each triad's scale/misalignment matrix and the accelerometer triad's rotation against
+# the gyro triad (firmware_py/state_blocks.py)
+MISALIGNMENT_ELEMENTS = {"gyro_scale": (3, 4, 5), "accel_scale": (3, 4, 5), "accel_rotation": (0, 1, 2)}
+FALSE_ALARM = 1e-6          # chi-square survival probability of the misalignment estimates ...
+OBSERVED = 0.65             # ... over the elements whose variance the filter has cut by a third
 
 
 def _plan(ta) -> list[tuple[str, int, int, float, str]]:
@@ -62,6 +82,29 @@ def _plan(ta) -> list[tuple[str, int, int, float, str]]:
             if var > 0.0:
                 plan.append((b.param, k, s.start + k, var, f"{b.param}[{k}]"))
     return plan
+
+
+def _misalignment_plan(plan: list) -> list:
+    """The :data:`MISALIGNMENT_ELEMENTS` rows of a :func:`_plan`."""
+    return [row for row in plan if row[1] in MISALIGNMENT_ELEMENTS.get(row[0], ())]
+
+
+def misalignment_evidence(ta, plan: list | None = None) -> tuple[float, int]:
+    """(chi-square survival probability, degrees of freedom) of the misalignment estimates of the
+    running engine ``ta`` under its class's prior: the sum of v^2 / (P0 - P) over the
+    :data:`MISALIGNMENT_ELEMENTS` with P below :data:`OBSERVED` of P0. (1.0, 0) while none is.
+    ``plan``: :func:`_misalignment_plan` of ``ta``'s :func:`_plan`, if the caller keeps it."""
+    e = ta.errors
+    p_diag = ta.kf.P.diagonal().tolist()
+    t, n = 0.0, 0
+    for param, k, i, var, _ in (plan if plan is not None else _misalignment_plan(_plan(ta))):
+        p = p_diag[i]
+        if p >= OBSERVED * var:
+            continue
+        v = float(getattr(e, param)[k])
+        t += v * v / (var - p)
+        n += 1
+    return (chi2_sf(t, n), n) if n else (1.0, 0)
 
 
 def turn_on_outlier(ta, plan: list | None = None) -> tuple[float, str]:
@@ -86,23 +129,32 @@ class GradeCheck:
     """Feed every filter step; :meth:`step` returns why the grade is rejected, once it is."""
 
     def __init__(self) -> None:
-        self._since: int | None = None
-        self._plan: tuple | None = None     # (engine, its _plan)
+        self._since: int | None = None          # the outlier beyond OUTLIER_SIGMA since
+        self._since_mis: int | None = None      # the misalignment evidence below FALSE_ALARM since
+        self._plan: tuple | None = None         # (engine, its _plan, its _misalignment_plan)
 
     def restart(self) -> None:
-        """A new engine: the hold starts again."""
-        self._since = None
+        """A new engine: the holds start again."""
+        self._since = self._since_mis = None
 
     def step(self, t_us: int, ta) -> str | None:
         p = self._plan
         if p is None or p[0] is not ta:
-            p = self._plan = (ta, _plan(ta))
+            full = _plan(ta)
+            p = self._plan = (ta, full, _misalignment_plan(full))
         r, name = turn_on_outlier(ta, p[1])
         if r <= OUTLIER_SIGMA:
             self._since = None
-            return None
-        if self._since is None:
+        elif self._since is None:
             self._since = t_us
-        if t_us - self._since < HOLD_US:
+        if self._since is not None and t_us - self._since >= HOLD_US:
+            return f"{name} {r:.1f} sigma of the class's turn-on figure"
+        q, n = misalignment_evidence(ta, p[2])
+        if q >= FALSE_ALARM:
+            self._since_mis = None
             return None
-        return f"{name} {r:.1f} sigma of the class's turn-on figure"
+        if self._since_mis is None:
+            self._since_mis = t_us
+        if t_us - self._since_mis < HOLD_US:
+            return None
+        return f"{n} misalignment estimates beyond the class's figure (chi-square probability {q:.1e})"

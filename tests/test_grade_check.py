@@ -17,7 +17,8 @@ import pytest
 from firmware_py import grade_check
 from firmware_py.alignment_config import AlignmentConfig
 from firmware_py.error_model import StateLayout
-from firmware_py.grade_check import HOLD_US, OUTLIER_SIGMA, GradeCheck, turn_on_outlier
+from firmware_py.grade_check import (FALSE_ALARM, HOLD_US, OBSERVED, OUTLIER_SIGMA, GradeCheck,
+                                     misalignment_evidence, turn_on_outlier)
 from firmware_py.imu_model import G0, ImuNoise
 from firmware_py.sensor_errors import SensorErrors
 
@@ -25,8 +26,10 @@ DEG = math.pi / 180.0
 
 
 def engine(errors: SensorErrors, sd: float = 1e-9, imu: ImuNoise | None = None):
-    """What turn_on_outlier reads of an engine: configuration, layout, learned values, P."""
-    cfg = AlignmentConfig(imu=imu or ImuNoise.adis16465())
+    """What turn_on_outlier reads of an engine: configuration, layout, learned values, P (the
+    states the firmware's configuration estimates, firmware_py/config.py)."""
+    cfg = AlignmentConfig(imu=imu or ImuNoise.adis16465(), estimate_accel_scale=True,
+                          estimate_accel_rotation=True)
     layout = StateLayout.from_config(cfg)
     return SimpleNamespace(cfg=cfg, layout=layout, errors=errors,
                            kf=SimpleNamespace(P=np.eye(layout.n) * sd * sd))
@@ -74,6 +77,57 @@ def test_the_outlier_must_hold():
     assert why is not None and "gyro_bias[2]" in why
 
 
+def misaligned(k: float, imu: ImuNoise) -> SensorErrors:
+    """Every misalignment element of the error model at ``k`` class sigmas, alternating in sign."""
+    g, a, r = imu.gyro_misalign_sigma, imu.accel_misalign_sigma, imu.accel_rotation_sigma
+    return replace(SensorErrors(), gyro_scale=(0.0, 0.0, 0.0, k * g, -k * g, k * g),
+                   accel_scale=(0.0, 0.0, 0.0, -k * a, k * a, -k * a), accel_rotation=(k * r, -k * r, k * r))
+
+
+def test_misalignments_all_three_times_the_class_reject_it_once_one_times_do_not():
+    imu = ImuNoise.adis16470()
+    q, n = misalignment_evidence(engine(misaligned(3.0, imu), imu=imu))
+    assert n == 9 and q < 1e-12                 # chi-square 81 on 9 degrees of freedom
+    q, n = misalignment_evidence(engine(misaligned(1.0, imu), imu=imu))
+    assert n == 9 and q > 0.3                   # what a unit of the class looks like
+    # no single element is an outlier: the per-estimate rule alone would keep the class
+    assert turn_on_outlier(engine(misaligned(3.0, imu), imu=imu))[0] < OUTLIER_SIGMA
+
+
+def test_misalignments_the_filter_has_not_learned_do_not_count():
+    imu = ImuNoise.adis16470()
+    e = misaligned(3.0, imu)
+    # P still at 0.9 of the prior: the motion has not shown them; the estimate is the prior's noise
+    unlearned = engine(e, imu=imu)
+    unlearned.kf.P = np.diag(0.9 * np.array(_prior(unlearned)))
+    assert misalignment_evidence(unlearned) == (1.0, 0)
+    learned = engine(e, imu=imu)
+    learned.kf.P = np.diag(0.5 * OBSERVED * np.array(_prior(learned)))
+    q, n = misalignment_evidence(learned)
+    assert n == 9 and q < FALSE_ALARM
+
+
+def _prior(ta) -> list[float]:
+    """The class's prior variance of every state of ``ta``'s layout where the grade check has one
+    (1.0 elsewhere)."""
+    var = [1.0] * ta.layout.n
+    for _, _, i, v, _ in grade_check._plan(ta):
+        var[i] = v
+    return var
+
+
+def test_the_misalignment_evidence_must_hold():
+    imu = ImuNoise.adis16470()
+    far, near = engine(misaligned(3.0, imu), imu=imu), engine(misaligned(1.0, imu), imu=imu)
+    gc = GradeCheck()
+    assert gc.step(0, far) is None
+    assert gc.step(HOLD_US - 1, far) is None
+    assert gc.step(HOLD_US, near) is None
+    assert gc.step(HOLD_US + 1, far) is None
+    why = gc.step(2 * HOLD_US + 1, far)
+    assert why is not None and why.startswith("9 misalignment estimates beyond the class's figure")
+
+
 @pytest.mark.slow
 @pytest.mark.interpreted_only      # patches the module's threshold for the run without the check
 def test_quiet_uncalibrated_unit_is_aligned_again_with_an_honest_sigma(tmp_path, monkeypatch):
@@ -94,3 +148,28 @@ def test_quiet_uncalibrated_unit_is_aligned_again_with_an_honest_sigma(tmp_path,
     inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
     assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
     assert inside[2] < 0.5, inside        # heading: the case rotation, 0.45 deg against 0.04
+
+
+@pytest.mark.slow
+@pytest.mark.interpreted_only      # patches the module's threshold for the run without the check
+def test_quiet_uncalibrated_unit_with_an_adis16470s_noise_is_caught_by_its_misalignments(tmp_path, monkeypatch):
+    """The same part with an ADIS16470's noise: no single turn-on estimate is beyond the class,
+    all its misalignments together are (docs/consistency.md, phase 17)."""
+    from independent_case import quiet_uncalibrated, record, replay_in_process, scored_frames
+
+    rec = record(tmp_path / "quiet", 1, "consumer", 150.0, imu=quiet_uncalibrated("adis16470"))
+    frames, fw = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, 75.0)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    assert fw.grade_id.rejected == "adis16470" and fw.grade_id.grade == "wide"
+    assert any("IMU grade adis16470 overruled: " in text and "misalignment estimates" in text
+               for _, text in fw.events)
+    assert valid > 0.9 and np.all(inside >= 0.99), inside
+
+    # without the misalignment evidence: an ADIS16470 to the end, heading beyond 3 sigma
+    monkeypatch.setattr(grade_check, "FALSE_ALARM", 0.0)
+    frames, fw = replay_in_process(rec)
+    err, sig, _ = scored_frames(rec, frames, 75.0)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    assert fw.grade_id.grade == "adis16470" and fw.grade_id.rejected is None
+    assert inside[2] < 0.5, inside        # the case rotation, 0.43 deg against 0.08
