@@ -12,21 +12,33 @@ its class by the field figures, and the grade check (firmware_py/grade_check.py)
 class once the filter finds them far beyond it (a quiet part that is not calibrated;
 docs/consistency.md says what each costs).
 
-Estimator: the second difference ``d = x[k] - 2 x[k-1] + x[k-2]`` of each axis removes the motion
-(a ship's roll at 0.14 Hz sampled at 200 Hz leaves ``(2 pi f dt)^2 ~ 2e-5`` of its amplitude,
-three orders below the noise), and for white samples ``E[d^2] = 6 sigma^2`` with ``sigma = N
-sqrt(f_s)``: ``N^2 = E[d^2] / (6 f_s)``. The median over the three axes ignores one dead or noisy
-axis. The class is the preset nearest in log distance over gyro and accelerometer together, so
-the answer is always one of the presets (bounded by construction).
+Estimator: the noise floor of each axis's spectrum. Over the first :data:`IDENTIFY_S` of samples,
+a Welch power spectral density (Hann segments of :data:`SEGMENT` samples, half overlapping, each
+segment's mean and slope taken out), and its median over the bins in :data:`BAND` of the sample
+rate. For white samples the one-sided density is ``2 N^2`` there (``N`` the density in
+units/sqrt(Hz), ARW or VRW). Why the median of a spectrum, not the variance of the samples'
+second differences (the estimator until phase 18 of docs/consistency.md): a ship's hull vibrates,
+at the propeller's blade rate and the engine's firing rate (5-30 Hz, ISO 6954 allows several mm/s),
+and a vibration line is noise to a second difference but only a few bins of the spectrum. A
+vibration of 3 mm/s at 25 Hz read an ADIS16465 as the widest class, and the unit reported 0.38 deg
+where it had 0.05. Why the band: a ship's motion lies below it (0.05-1 Hz, at the lowest bins; the
+Hann window's leakage is ~-70 dB six bins away), and an IMU's own decimation filter rolls off near
+the Nyquist frequency above it. The median over the three axes ignores one dead or noisy axis. The
+class is the preset nearest in log distance over gyro and accelerometer together, so the answer is
+always one of the presets (bounded by construction).
 """
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .imu_model import IMU_PRESETS, imu_preset, widest_preset
 
 IDENTIFY_S = 2.0            # seconds of samples before the grade is decided
 MIN_SAMPLES = 100
+SEGMENT = 64                # samples per Welch segment: 0.32 s at 200 Hz, bins fs/64 apart
+BAND = (0.1, 0.4)           # of the sample rate: the bins whose median is the noise floor
 
 
 class GradeIdentifier:
@@ -38,9 +50,7 @@ class GradeIdentifier:
         self.rejected: str | None = None    # the identified grade, once the estimates overrule it
         self.gyro_density = math.nan        # rad/s/sqrt(Hz) (= rad/sqrt(s)), median over axes
         self.accel_density = math.nan       # m/s^2/sqrt(Hz)
-        self._a = self._b = None            # the two samples before the newest
-        self._sum = [0.0] * 6               # sums of squared second differences per axis
-        self._n = 0
+        self._samples: list[tuple] = []     # (gx, gy, gz, ax, ay, az) until the grade is decided
         self._t0: int | None = None
         self._t_last = -1
 
@@ -58,24 +68,43 @@ class GradeIdentifier:
     def push(self, t_us: int, gyro, accel) -> None:
         if self.grade is not None or t_us <= self._t_last:
             return
-        x = (*gyro, *accel)
-        a, b = self._a, self._b
-        if a is not None:
-            s = self._sum
-            for i in range(6):
-                d = x[i] - 2.0 * b[i] + a[i]
-                s[i] += d * d
-            self._n += 1
-            if self._t0 is None:
-                self._t0 = t_us
-        self._a, self._b = b, x
+        self._samples.append((*gyro, *accel))
+        n = len(self._samples) - 2
+        if n == 1:
+            # the window is timed from the third sample, where the second-difference estimator
+            # before phase 18 started: the grade is decided at the same sample as then
+            self._t0 = t_us
         self._t_last = t_us
-        if self._n >= MIN_SAMPLES and t_us - self._t0 >= self.identify_us:
-            fs = (self._n - 1) / ((t_us - self._t0) * 1e-6)
-            dens = [math.sqrt(v / self._n / (6.0 * fs)) for v in self._sum]
-            self.gyro_density = sorted(dens[:3])[1]
-            self.accel_density = sorted(dens[3:])[1]
+        if n >= MIN_SAMPLES and t_us - self._t0 >= self.identify_us:
+            fs = (n - 1) / ((t_us - self._t0) * 1e-6)
+            dens = noise_densities(np.array(self._samples, dtype=float), fs)
+            self._samples = []
+            self.gyro_density = float(np.median(dens[:3]))
+            self.accel_density = float(np.median(dens[3:]))
             self.grade = nearest_grade(self.gyro_density, self.accel_density)
+
+
+def noise_densities(x: np.ndarray, fs: float) -> np.ndarray:
+    """White-noise density (units/sqrt(Hz)) of each column of ``x`` (samples x axes, sampled at
+    ``fs`` Hz): the median of the Welch PSD over :data:`BAND`, unbiased for white noise (the
+    median of an average of K periodograms, a chi-square of about 2K degrees of freedom over 2K,
+    sits below its mean by the Wilson-Hilferty factor)."""
+    n = x.shape[0]
+    seg = min(SEGMENT, n)
+    step = seg // 2
+    k = 1 + (n - seg) // step
+    idx = np.arange(seg)[None, :] + step * np.arange(k)[:, None]
+    segs = x[idx]                                   # (k, seg, axes)
+    u = np.arange(seg) - 0.5 * (seg - 1)
+    segs = segs - segs.mean(axis=1, keepdims=True)
+    segs = segs - u[None, :, None] * ((u[None, :, None] * segs).sum(axis=1, keepdims=True) / (u @ u))
+    w = np.hanning(seg + 2)[1:-1]                   # no zero end points: every sample counts
+    f = np.fft.rfft(segs * w[None, :, None], axis=1)
+    psd = 2.0 * (np.abs(f) ** 2).mean(axis=0) / (fs * (w @ w))     # one-sided, (bins, axes)
+    lo, hi = math.ceil(BAND[0] * seg), math.floor(BAND[1] * seg)
+    nu = 2.0 * k / 1.06                             # half-overlapping Hann segments are correlated
+    med_over_mean = (1.0 - 2.0 / (9.0 * nu)) ** 3
+    return np.sqrt(np.median(psd[lo:hi + 1], axis=0) / (2.0 * med_over_mean))
 
 
 def nearest_grade(gyro_density: float, accel_density: float) -> str:

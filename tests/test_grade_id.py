@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from firmware_py.grade_id import IDENTIFY_S, GradeIdentifier, nearest_grade
+from firmware_py.grade_id import IDENTIFY_S, GradeIdentifier, nearest_grade, noise_densities
 from firmware_py.imu_model import IMU_GRADES, imu_preset
 
 from tools.sim.harness import run_firmware, sim_frames
@@ -19,7 +19,7 @@ def test_white_noise_of_each_preset_is_identified_under_motion(grade):
     rng = np.random.default_rng(7)
     fs, n = 200.0, int(200 * (IDENTIFY_S + 0.5))
     t = np.arange(n) / fs
-    # a ship's roll (3 deg at 7 s) and heave on top of the noise: second differences remove it
+    # a ship's roll (3 deg at 7 s) and heave on top of the noise: far below the band of the floor
     w = 0.052 * 2 * math.pi / 7.0 * np.cos(2 * math.pi * t / 7.0)
     gid = GradeIdentifier()
     for k in range(n):
@@ -46,3 +46,47 @@ def test_firmware_identifies_the_simulated_unit_before_aligning(grade):
     assert fw.ta is not None and fw.ta.cfg.imu == imu_preset(grade)
     first = next(o for _, o in rx.outputs if o.att_valid)
     assert first.tov_us - frames[0].t_us >= IDENTIFY_S * 1e6
+
+
+def _vibrating_unit(grade: str, fs: float, n: int, seed: int):
+    """White noise of ``grade`` with a ship's motion and hull vibration on top: lines at 10 Hz
+    (5 mm/s, 0.005 deg) and 25 Hz (3 mm/s, 0.002 deg) on every axis, within what ISO 6954 allows
+    on board; (t s, gyro rad/s, accel m/s^2)."""
+    m = imu_preset(grade)
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fs
+    gyro = rng.normal(0.0, m.gyro_arw * math.sqrt(fs), (n, 3))
+    acc = rng.normal(0.0, m.accel_vrw * math.sqrt(fs), (n, 3)) + [0.0, 0.0, 9.81]
+    gyro[:, 0] += 0.052 * 2 * math.pi / 7.0 * np.cos(2 * math.pi * t / 7.0)
+    for f, v, th in ((10.0, 5e-3, 0.005), (25.0, 3e-3, 0.002)):
+        w = 2 * math.pi * f
+        ph = rng.uniform(0.0, 2 * math.pi, (2, 3))
+        gyro += math.radians(th) * w * np.cos(w * t[:, None] + ph[0])
+        acc += v * w * np.cos(w * t[:, None] + ph[1])
+    return t, gyro, acc
+
+
+@pytest.mark.parametrize("grade", ["adis16465", "adis16470"])
+def test_hull_vibration_is_not_read_as_the_units_noise(grade):
+    fs, n = 200.0, int(200 * (IDENTIFY_S + 0.5))
+    t, gyro, acc = _vibrating_unit(grade, fs, n, 11)
+    gid = GradeIdentifier()
+    for k in range(n):
+        gid.push(int(round(t[k] * 1e6)), tuple(gyro[k]), tuple(acc[k]))
+    m = imu_preset(grade)
+    assert gid.grade == grade
+    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.15)
+    assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.15)
+    # the failure it prevents: the variance of second differences (the estimator before) reads
+    # the vibration as noise, several times the unit's, and a noisier class
+    d2 = lambda x: np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, axis=0) / (6.0 * fs))
+    old = nearest_grade(float(np.median(d2(gyro))), float(np.median(d2(acc))))
+    assert float(np.median(d2(acc))) > 5.0 * m.accel_vrw and old != grade
+
+
+def test_the_noise_floor_is_unbiased_for_white_noise_at_other_rates():
+    rng = np.random.default_rng(5)
+    for fs in (100.0, 200.0, 400.0):
+        n = int(fs * IDENTIFY_S)
+        ratios = [noise_densities(rng.normal(0.0, 1.0, (n, 6)), fs) * math.sqrt(fs) for _ in range(50)]
+        assert float(np.mean(ratios)) == pytest.approx(1.0, abs=0.03), fs
