@@ -17,7 +17,7 @@ DEG = math.pi / 180.0
 NAMES = ["paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
          "ship-flexure", "ship-dropouts", "ship-quay",
          "ship-ss2", "ship-harbour", "ship-straight", "ship-turns", "ship-consumer-calm",
-         "ship-mounting", "ship-thermal"]  # issue 13
+         "ship-mounting", "ship-thermal", "ship-vibration"]  # issue 13
 
 
 @pytest.fixture(scope="module")

@@ -90,3 +90,27 @@ def test_new_scenarios_exist_and_every_grade_has_a_widened_model():
     # harbour is calmer than sea state 2, which is calmer than 3
     assert get_scenario("ship-harbour").ship.roll_amp_rad < get_scenario("ship-ss2").ship.roll_amp_rad \
         < get_scenario("ship-ss3").ship.roll_amp_rad
+
+
+def test_hull_vibration_reaches_the_imu_as_exact_increments():
+    """ship-vibration against ship-ss5, same seed: the same ship (the truth's attitude), the IMU's
+    true increments and its measured rates differ by the vibration alone, at the lines'
+    frequencies and amplitudes."""
+    import math
+    import numpy as np
+    from tools.sim.simulation import simulate
+
+    quiet, vib = get_scenario("ship-ss5"), get_scenario("ship-vibration")
+    quiet.duration_s = vib.duration_s = 4.0
+    a, b = simulate(quiet, 3), simulate(vib, 3)
+    assert np.array_equal(a.truth.stern_att, b.truth.stern_att)
+    fs = vib.imu_rate_hz
+    for got in (b.truth.imu_dtheta - a.truth.imu_dtheta) * fs, b.imu_gyro - a.imu_gyro:
+        f = np.fft.rfftfreq(len(got), 1.0 / fs)
+        for ax in range(3):
+            spec = np.abs(np.fft.rfft(got[:, ax])) * 2 / len(got)
+            for line in vib.hull_vibration:
+                k = int(np.argmin(np.abs(f - line.freq_hz)))
+                # the mean rate over a sample interval: the line's amplitude times sinc(f / fs)
+                want = line.angle_rad * 2 * math.pi * line.freq_hz * np.sinc(line.freq_hz / fs)
+                assert spec[k] == pytest.approx(want, rel=0.02)

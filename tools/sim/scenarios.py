@@ -17,8 +17,8 @@ import numpy as np
 from firmware_py.imu_model import MID_GRADE
 from tools.sim import tomlio
 from tools.sim.motion import Pulse, ShipMotion, Sinusoid, VehicleMotion
-from tools.sim.sensors import (SENSOR_MODELS, Dropout, MasterParams, ThermalStep, TransportParams, get_imu_grade,
-                               get_widened_grade)
+from tools.sim.sensors import (SENSOR_MODELS, Dropout, MasterParams, ThermalStep, TransportParams,
+                               VibrationLine, get_imu_grade, get_widened_grade)
 from tools.sim.truth import FlexureParams
 
 DEG = math.pi / 180.0
@@ -157,6 +157,8 @@ class Scenario:
     # a change of the surroundings during the run; the widened model warms the case and turns
     # temperature into bias (the datasheet model has neither: its IMU_TEMP stays imu_temp_c)
     thermal_step: ThermalStep = field(default_factory=ThermalStep)
+    # the hull's structural vibration at the unit (tools/sim/sensors.py); none by default
+    hull_vibration: list[VibrationLine] = field(default_factory=list)
     ship: ShipParams = field(default_factory=ShipParams)
     vehicle: VehicleMotion = field(default_factory=VehicleMotion)
     master: MasterParams = field(default_factory=MasterParams)
@@ -171,6 +173,8 @@ class Scenario:
         if self.sensor_model == "widened":
             get_widened_grade(self.imu_grade)
         self.thermal_step.validate()
+        for line in self.hull_vibration:
+            line.validate()
         if self.thermal_step.k != 0.0 and self.sensor_model != "widened":
             raise ValueError("thermal_step needs sensor_model = \"widened\" (the datasheet model "
                              "has no temperature dependence)")
@@ -342,6 +346,18 @@ def _ship_thermal() -> Scenario:
     return sc
 
 
+def _ship_vibration() -> Scenario:
+    # a hull vibrates at the propeller's blade rate and the engine's firing rate; ISO 6954 allows
+    # several mm/s on board. To a variance of second differences such lines were the unit's
+    # noise: an ADIS16465 was read as the widest class (firmware_py/grade_id.py)
+    sc = _ship(5)
+    sc.name = "ship-vibration"
+    sc.description = ("sea state 5, the hull vibrating at the unit: 10 Hz (5 mm/s, 0.005 deg) and "
+                      "25 Hz (3 mm/s, 0.002 deg) on every axis")
+    sc.hull_vibration = [VibrationLine(10.0, 5e-3, 0.005 * DEG), VibrationLine(25.0, 3e-3, 0.002 * DEG)]
+    return sc
+
+
 def _ship_turns() -> Scenario:
     sc = _ship(4)
     sc.name = "ship-turns"
@@ -364,7 +380,7 @@ def _ship_quay() -> Scenario:
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     _paper_vehicle_1(), _paper_vehicle_2(), _ship(3), _ship(4), _ship(5), _ship(6),
     _ship_flexure(), _ship_dropouts(), _ship_quay(), _ship(2), _ship_harbour(), _ship_straight(), _ship_turns(),
-    _ship_consumer_calm(), _ship_mounting(), _ship_thermal())}
+    _ship_consumer_calm(), _ship_mounting(), _ship_thermal(), _ship_vibration())}
 
 
 def get_scenario(name: str) -> Scenario:

@@ -316,6 +316,41 @@ class ThermalStep:
             raise ValueError(f"thermal_step.tau_s must be > 0 s, got {self.tau_s!r}")
 
 
+@dataclass
+class VibrationLine:
+    """Structural vibration of the hull at the unit: one line of the spectrum (the propeller's
+    blade rate, the engine's firing rate or a harmonic). Every axis vibrates at ``freq_hz`` with
+    its own random phase: linear velocity amplitude ``velocity_m_s`` (the figure ISO 6954 limits
+    on board: a few mm/s) and angular amplitude ``angle_rad``. The master at the bow does not share it."""
+    freq_hz: float
+    velocity_m_s: float
+    angle_rad: float = 0.0
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.freq_hz) and self.freq_hz > 0.0):
+            raise ValueError(f"hull_vibration.freq_hz must be > 0 Hz, got {self.freq_hz!r}")
+        if not (math.isfinite(self.velocity_m_s) and math.isfinite(self.angle_rad)
+                and self.velocity_m_s >= 0.0 and self.angle_rad >= 0.0):
+            raise ValueError(f"hull_vibration: amplitudes must be finite and >= 0 (got {self})")
+
+
+def vibration_increments(t_s: np.ndarray, lines: list[VibrationLine], rng: np.random.Generator):
+    """(angle increments, velocity increments), (n-1, 3) each, over the sample intervals of
+    ``t_s`` (n,): the exact integrals of the vibration's rate and specific force, so increment
+    and rate outputs see the same vibration. Its angle (at most ``angle_rad``, thousandths of a
+    degree) and displacement (micrometres) are left out of the truth: below what the scoring
+    resolves."""
+    dth = np.zeros((len(t_s) - 1, 3))
+    dv = np.zeros((len(t_s) - 1, 3))
+    for line in lines:
+        w = 2.0 * math.pi * line.freq_hz
+        ph = rng.uniform(0.0, 2.0 * math.pi, (2, 3))
+        # rate = a w cos(w t + ph): its integral over [t0, t1] is a (sin(w t1 + ph) - sin(w t0 + ph))
+        dth += line.angle_rad * np.diff(np.sin(w * t_s[:, None] + ph[0]), axis=0)
+        dv += line.velocity_m_s * np.diff(np.sin(w * t_s[:, None] + ph[1]), axis=0)
+    return dth, dv
+
+
 def case_temperature_rise(t_s: np.ndarray, w: WidenedGrade, step: ThermalStep) -> np.ndarray:
     """Case temperature above the turn-on temperature, K: the warm-up plus the step, if any."""
     rise = warmup_temperature(t_s, w)

@@ -19,7 +19,8 @@ from firmware_py import attitude as att
 from firmware_py import earth
 from tools.sim.scenarios import Scenario
 from tools.sim.sensors import (MasterErrors, TriadErrors, case_temperature_rise, corrupt_imu_widened,
-                               corrupt_triad, get_imu_grade, get_widened_grade, master_errors)
+                               corrupt_triad, get_imu_grade, get_widened_grade, master_errors,
+                               vibration_increments)
 from tools.sim.truth import TwoBodyModel, build_model, imu_increments
 
 # independent random streams per component, so changing e.g. the IMU grade does not change the
@@ -27,6 +28,7 @@ from tools.sim.truth import TwoBodyModel, build_model, imu_increments
 STREAM_MOTION, STREAM_FLEX, STREAM_GYRO, STREAM_ACCEL, STREAM_MASTER, STREAM_POS = range(6)
 N_STREAMS = 6
 WIDENED_STREAM = 0x51DE         # the widened sensor model's own stream ([seed, this])
+VIBRATION_STREAM = 0x71B3       # the hull vibration's phases ([seed, this]): no other draw moves
 
 
 def spawn_rngs(seed: int, n: int = N_STREAMS):
@@ -176,6 +178,10 @@ def simulate(scenario: Scenario, seed: int) -> SimRun:
     t_us = np.arange(n + 1, dtype=np.int64) * dt_us
     t = t_us * 1e-6
     dth, dv = imu_increments(model, t)
+    if scenario.hull_vibration:
+        vth, vv = vibration_increments(t, scenario.hull_vibration,
+                                       np.random.default_rng([seed, VIBRATION_STREAM]))
+        dth, dv = dth + vth, dv + vv
     grade = get_imu_grade(scenario.imu_grade)
     if scenario.sensor_model == "widened":
         # own stream (not r_gyro/r_accel): the datasheet path's draws stay exactly as they were
