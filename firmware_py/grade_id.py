@@ -12,20 +12,34 @@ its class by the field figures, and the grade check (firmware_py/grade_check.py)
 class once the filter finds them far beyond it (a quiet part that is not calibrated;
 docs/consistency.md says what each costs).
 
-Estimator: the noise floor of each axis's spectrum. Over the first :data:`IDENTIFY_S` of samples,
-a Welch power spectral density (Hann segments of :data:`SEGMENT` samples, half overlapping, each
-segment's mean and slope taken out), and its median over the bins in :data:`BAND` of the sample
-rate. For white samples the one-sided density is ``2 N^2`` there (``N`` the density in
-units/sqrt(Hz), ARW or VRW). Why the median of a spectrum, not the variance of the samples'
-second differences (the estimator until phase 18 of docs/consistency.md): a ship's hull vibrates,
-at the propeller's blade rate and the engine's firing rate (5-30 Hz, ISO 6954 allows several mm/s),
-and a vibration line is noise to a second difference but only a few bins of the spectrum. A
-vibration of 3 mm/s at 25 Hz read an ADIS16465 as the widest class, and the unit reported 0.38 deg
-where it had 0.05. Why the band: a ship's motion lies below it (0.05-1 Hz, at the lowest bins; the
-Hann window's leakage is ~-70 dB six bins away), and an IMU's own decimation filter rolls off near
-the Nyquist frequency above it. The median over the three axes ignores one dead or noisy axis. The
-class is the preset nearest in log distance over gyro and accelerometer together, so the answer is
-always one of the presets (bounded by construction).
+Estimator: the noise floor of each axis's spectrum. The first :data:`IDENTIFY_S` of samples, a
+quadratic in time taken out, make one Hann-windowed periodogram per axis. The bins in :data:`BAND`
+of the sample rate that stand :data:`LINE_FACTOR` above the floor are vibration lines, and they and
+their :data:`LINE_GUARD` neighbours are left out. The noise floor is the median of the rest. For
+white samples the one-sided density is ``2 N^2`` there (``N`` the density in units/sqrt(Hz), ARW or
+VRW), and each bin is that times an exponential variable, whose median is ln 2 of its mean. Why not
+the variance of the samples' second differences (the estimator until phase 18 of
+docs/consistency.md):
+
+* a ship's hull vibrates, at the propeller's blade rate and the engine's firing rate (5-30 Hz,
+  ISO 6954 allows several mm/s on board), and a vibration line is noise to a second difference. To
+  the periodogram it is a few bins 0.5 Hz apart, found and left out. 3 mm/s at 25 Hz read an
+  ADIS16465 as the widest class before, and the unit reported 0.38 deg where it had 0.05;
+* an IMU's own low-pass filter (a consumer part's DLPF, an ADIS part's Bartlett filter at a low
+  output rate) takes the noise out near the Nyquist frequency, where second differences look. A
+  second-order filter at 0.2 of the sample rate halved the measured density and read an ADIS16470
+  as an ADIS16465, whose sigma its heading then left (30-68 % inside 3 sigma). The navigation's
+  noise is the density at low frequency, so the band is the low end of the spectrum that the motion
+  leaves free: from 0.03 of the sample rate (6 Hz at 200 Hz, 3 Hz at 100 Hz; a ship's or a car's
+  motion is below 1-2 Hz, and the quadratic and the window take its leakage out) to 0.2.
+
+Measured on white noise with a ship's or a car's motion, three vibration lines up to 120 times the
+per-sample noise and a low-pass at 0.2 of the rate, at 100, 200 and 400 Hz, 40 runs each
+(docs/consistency.md, phase 18): the density's mean within 0.88-1.06 of the truth and single runs
+within 0.62-1.40. The presets' densities are 2.3-3x
+apart, so a class is not mistaken for its neighbour. The median over the three axes ignores one
+dead or noisy axis. The class is the preset nearest in log distance over gyro and accelerometer
+together, so the answer is always one of the presets (bounded by construction).
 """
 from __future__ import annotations
 
@@ -37,8 +51,10 @@ from .imu_model import IMU_PRESETS, imu_preset, widest_preset
 
 IDENTIFY_S = 2.0            # seconds of samples before the grade is decided
 MIN_SAMPLES = 100
-SEGMENT = 64                # samples per Welch segment: 0.32 s at 200 Hz, bins fs/64 apart
-BAND = (0.1, 0.4)           # of the sample rate: the bins whose median is the noise floor
+BAND = (0.03, 0.2)          # of the sample rate: the bins whose median is the noise floor
+LINE_FACTOR = 8.0           # a bin this many times the floor is a line (white: e^-8 = 3e-4 of bins)
+LINE_GUARD = 2              # bins either side of a line's that its window leaks into
+MIN_BINS = 10               # fewer left than this: the whole band (nothing but lines is noise)
 
 
 class GradeIdentifier:
@@ -86,25 +102,27 @@ class GradeIdentifier:
 
 def noise_densities(x: np.ndarray, fs: float) -> np.ndarray:
     """White-noise density (units/sqrt(Hz)) of each column of ``x`` (samples x axes, sampled at
-    ``fs`` Hz): the median of the Welch PSD over :data:`BAND`, unbiased for white noise (the
-    median of an average of K periodograms, a chi-square of about 2K degrees of freedom over 2K,
-    sits below its mean by the Wilson-Hilferty factor)."""
+    ``fs`` Hz): the median of its periodogram over :data:`BAND`, the bins of vibration lines left
+    out, unbiased for white noise."""
     n = x.shape[0]
-    seg = min(SEGMENT, n)
-    step = seg // 2
-    k = 1 + (n - seg) // step
-    idx = np.arange(seg)[None, :] + step * np.arange(k)[:, None]
-    segs = x[idx]                                   # (k, seg, axes)
-    u = np.arange(seg) - 0.5 * (seg - 1)
-    segs = segs - segs.mean(axis=1, keepdims=True)
-    segs = segs - u[None, :, None] * ((u[None, :, None] * segs).sum(axis=1, keepdims=True) / (u @ u))
-    w = np.hanning(seg + 2)[1:-1]                   # no zero end points: every sample counts
-    f = np.fft.rfft(segs * w[None, :, None], axis=1)
-    psd = 2.0 * (np.abs(f) ** 2).mean(axis=0) / (fs * (w @ w))     # one-sided, (bins, axes)
-    lo, hi = math.ceil(BAND[0] * seg), math.floor(BAND[1] * seg)
-    nu = 2.0 * k / 1.06                             # half-overlapping Hann segments are correlated
-    med_over_mean = (1.0 - 2.0 / (9.0 * nu)) ** 3
-    return np.sqrt(np.median(psd[lo:hi + 1], axis=0) / (2.0 * med_over_mean))
+    q, _ = np.linalg.qr(np.vander(np.linspace(-1.0, 1.0, n), 3))      # 1, t, t^2: orthonormal
+    x = x - q @ (q.T @ x)
+    w = np.hanning(n + 2)[1:-1]                     # no zero end points: every sample counts
+    psd = 2.0 * np.abs(np.fft.rfft(x * w[:, None], axis=0)) ** 2 / (fs * (w @ w))   # one-sided
+    band = psd[math.ceil(BAND[0] * n):math.floor(BAND[1] * n) + 1]
+    # the floor's mean from a low quantile (an exponential's 30 % point is 0.357 of its mean):
+    # right while lines hold less than 70 % of the bins
+    level = np.quantile(band, 0.3, axis=0) / -math.log(0.7)
+    line = band > LINE_FACTOR * level
+    near = line.copy()
+    for k in range(1, LINE_GUARD + 1):              # and their skirts, below the threshold
+        near[k:] |= line[:-k]
+        near[:-k] |= line[k:]
+    out = np.empty(x.shape[1])
+    for a in range(x.shape[1]):
+        kept = band[~near[:, a], a]
+        out[a] = np.median(kept if kept.size >= MIN_BINS else band[:, a])
+    return np.sqrt(out / (2.0 * math.log(2.0)))     # an exponential's median: ln 2 of its mean
 
 
 def nearest_grade(gyro_density: float, accel_density: float) -> str:

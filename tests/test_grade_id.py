@@ -27,8 +27,10 @@ def test_white_noise_of_each_preset_is_identified_under_motion(grade):
         a = (0.5 * math.sin(t[k]), 0.0, 9.81) + rng.normal(0.0, m.accel_vrw * math.sqrt(fs), 3)
         gid.push(int(t[k] * 1e6), tuple(g), tuple(a))
     assert gid.ready and gid.grade == grade
-    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.1)
-    assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.1)
+    # one 2 s periodogram's median over its band: about 10 % per axis, 7 % over three (the
+    # presets are 2.3-3x apart)
+    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.2)
+    assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.2)
 
 
 def test_the_answer_is_always_a_preset_and_a_dead_sensor_is_the_widest_class():
@@ -75,8 +77,8 @@ def test_hull_vibration_is_not_read_as_the_units_noise(grade):
         gid.push(int(round(t[k] * 1e6)), tuple(gyro[k]), tuple(acc[k]))
     m = imu_preset(grade)
     assert gid.grade == grade
-    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.15)
-    assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.15)
+    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.2)
+    assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.2)
     # the failure it prevents: the variance of second differences (the estimator before) reads
     # the vibration as noise, several times the unit's, and a noisier class
     d2 = lambda x: np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, axis=0) / (6.0 * fs))
@@ -88,5 +90,29 @@ def test_the_noise_floor_is_unbiased_for_white_noise_at_other_rates():
     rng = np.random.default_rng(5)
     for fs in (100.0, 200.0, 400.0):
         n = int(fs * IDENTIFY_S)
-        ratios = [noise_densities(rng.normal(0.0, 1.0, (n, 6)), fs) * math.sqrt(fs) for _ in range(50)]
+        ratios = [noise_densities(rng.normal(0.0, 1.0, (n, 6)), fs) * math.sqrt(fs) for _ in range(100)]
         assert float(np.mean(ratios)) == pytest.approx(1.0, abs=0.03), fs
+
+
+@pytest.mark.parametrize("fs", [100.0, 200.0])
+def test_the_imus_own_low_pass_is_not_read_as_a_quieter_unit(fs):
+    """An IMU's digital low-pass at 0.2 of its rate (a second-order Butterworth, as a consumer
+    part's DLPF or an ADIS part's Bartlett filter at a low output rate) takes out the top of the
+    spectrum, where second differences look: they read an ADIS16470 as the quieter ADIS16465,
+    whose sigma the unit's heading then left (docs/consistency.md, phase 18)."""
+    from scipy.signal import butter, lfilter
+
+    m = imu_preset("adis16470")
+    rng = np.random.default_rng(21)
+    n = int(fs * (IDENTIFY_S + 0.5))
+    b, a = butter(2, 0.4)                          # corner at 0.2 of the sample rate
+    gyro = lfilter(b, a, rng.normal(0.0, m.gyro_arw * math.sqrt(fs), (n, 3)), axis=0)
+    acc = lfilter(b, a, rng.normal(0.0, m.accel_vrw * math.sqrt(fs), (n, 3)), axis=0) + [0.0, 0.0, 9.81]
+    gid = GradeIdentifier()
+    for k in range(n):
+        gid.push(int(round(k * 1e6 / fs)), tuple(gyro[k]), tuple(acc[k]))
+    assert gid.grade == "adis16470"
+    # the filter's skirt reaches into the band's top: 0.92 of the density on average
+    assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.25)
+    d2 = lambda x: np.sqrt(np.mean(np.diff(x[2:], 2, axis=0) ** 2, axis=0) / (6.0 * fs))
+    assert nearest_grade(float(np.median(d2(gyro))), float(np.median(d2(acc)))) == "adis16465"
