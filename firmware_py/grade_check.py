@@ -137,7 +137,13 @@ class GradeCheck:
         """A new engine: the holds start again."""
         self._since = self._since_mis = None
 
-    def step(self, t_us: int, ta) -> str | None:
+    def step(self, t_us: int, ta, agrees: bool = True) -> str | None:
+        """``agrees``: the step was accepted and the stern attitude near the master's. The
+        misalignment evidence counts only then, and its hold starts again otherwise: after an
+        upset (the attitude knocked 30 deg off, tests/test_robustness.py) every misalignment
+        estimate runs off at once, which is the upset's doing, not the class's, and the divergence
+        check answers it. The single-estimate rule stays on: a unit far beyond its class diverges
+        for that very reason (a quiet uncalibrated part with an ADIS16465's noise, phase 15)."""
         p = self._plan
         if p is None or p[0] is not ta:
             full = _plan(ta)
@@ -149,6 +155,9 @@ class GradeCheck:
             self._since = t_us
         if self._since is not None and t_us - self._since >= HOLD_US:
             return f"{name} {r:.1f} sigma of the class's turn-on figure"
+        if not agrees:
+            self._since_mis = None
+            return None
         q, n = misalignment_evidence(ta, p[2])
         if q >= FALSE_ALARM:
             self._since_mis = None

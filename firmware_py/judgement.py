@@ -94,14 +94,16 @@ class EstimateJudge:
             self.grade_check.restart()
         self._memo = self._verdict = None
 
-    def check_grade(self, t_us: int, ta) -> str | None:
+    def check_grade(self, t_us: int, ta, agrees: bool = True) -> str | None:
         """After a filter step of ``ta``: why the identified grade no longer holds, once it does not
         (the engine's model is then the ``wide`` prior; the loop aligns again). None otherwise, and
-        always where the grade was configured or already has the widest turn-on priors."""
+        always where the grade was configured or already has the widest turn-on priors.
+        ``agrees``: the step was accepted and the attitude near the master's
+        (:meth:`firmware_py.grade_check.GradeCheck.step`)."""
         gc, gid = self.grade_check, self.grade_id
         if gc is None or gid is None or gid.grade in self._unchecked:
             return None
-        why = gc.step(t_us, ta)
+        why = gc.step(t_us, ta, agrees)
         if why is None:
             return None
         old = gid.grade

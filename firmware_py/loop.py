@@ -373,16 +373,18 @@ class Firmware:
         if result is not None:
             self.stats.updates += 1
             self.judge.on_update(result)
-            if not getattr(result, "accepted", True):
+            accepted = getattr(result, "accepted", True)
+            if not accepted:
                 self.stats.rejected_updates += 1
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
-            overruled = self.judge.check_grade(now_us, self.ta)
+            ix, iy, iz = result.innovation[3:6]
+            diverging = ix * ix + iy * iy + iz * iz > DIVERGED_ATT * DIVERGED_ATT
+            overruled = self.judge.check_grade(now_us, self.ta, accepted and not diverging)
             if overruled is not None:
                 self._event(now_us, overruled)
                 self._restart_alignment(now_us, "IMU grade overruled", keep_learned=False)
                 return
-            ix, iy, iz = result.innovation[3:6]
-            if ix * ix + iy * iy + iz * iz > DIVERGED_ATT * DIVERGED_ATT:
+            if diverging:
                 if self._diverged_since is None:
                     self._diverged_since = now_us
                 elif now_us - self._diverged_since >= DIVERGED_HOLD_US:

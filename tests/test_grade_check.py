@@ -141,8 +141,9 @@ def test_quiet_uncalibrated_unit_is_aligned_again_with_an_honest_sigma(tmp_path,
     assert any("IMU grade adis16465 overruled: gyro_bias" in text for _, text in fw.events)
     assert valid > 0.9 and np.all(inside >= 0.99), inside
 
-    # without the check: the ADIS16465's priors, the sigma a fifth of the error
+    # without the check (either of its rules): the ADIS16465's priors, the sigma a fifth of the error
     monkeypatch.setattr(grade_check, "OUTLIER_SIGMA", math.inf)
+    monkeypatch.setattr(grade_check, "FALSE_ALARM", 0.0)
     frames, fw = replay_in_process(rec)
     err, sig, _ = scored_frames(rec, frames, 60.0)
     inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
@@ -173,3 +174,19 @@ def test_quiet_uncalibrated_unit_with_an_adis16470s_noise_is_caught_by_its_misal
     inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
     assert fw.grade_id.grade == "adis16470" and fw.grade_id.rejected is None
     assert inside[2] < 0.5, inside        # the case rotation, 0.43 deg against 0.08
+
+
+def test_the_misalignment_evidence_counts_only_while_the_filter_agrees_with_the_master():
+    # an upset sends every misalignment estimate off at once: steps the gate refused, or with the
+    # attitude far from the master's, restart its hold (the single-estimate rule stays on)
+    imu = ImuNoise.adis16470()
+    far = engine(misaligned(3.0, imu), imu=imu)
+    gc = GradeCheck()
+    assert gc.step(0, far) is None
+    assert gc.step(HOLD_US - 1, far, agrees=False) is None
+    assert gc.step(HOLD_US, far) is None                # the hold started again at HOLD_US
+    assert gc.step(2 * HOLD_US - 1, far) is None
+    assert gc.step(2 * HOLD_US, far) is not None
+    gc, bias = GradeCheck(), engine(replace(SensorErrors(), gyro_bias=(0.0, 0.0, 9.0 * imu.gyro_bias_sigma)), imu=imu)
+    assert gc.step(0, bias, agrees=False) is None
+    assert gc.step(HOLD_US, bias, agrees=False) is not None
