@@ -43,11 +43,14 @@ class Recording:
 def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
            heave_m=0.5, speed=8.0, imu_hz: float = IMU_HZ, master_hz: float = MASTER_HZ,
            increments: bool = False, imu: ImuNoise | None = None,
-           mounting_deg: tuple | None = None) -> Recording:
+           mounting_deg: tuple | None = None, vibration: tuple = ()) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
-    the unit's true mounting (roll, pitch, heading; the configuration always says 0)."""
+    the unit's true mounting (roll, pitch, heading; the configuration always says 0);
+    ``vibration``: the hull's lines at the unit, (Hz, velocity amplitude m/s, angle amplitude
+    deg) each, on every axis with its own phase (the truth leaves out their thousandths of a
+    degree)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -59,6 +62,13 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     dt = 1.0 / imu_hz
     t = np.arange(1, int(duration_s * imu_hz) + 1) * dt
     w, f = tr.mean_imu(t, dt)
+    vib_rng = np.random.default_rng([seed, 991])
+    for hz, vel, ang in vibration:      # mean rate and specific force over each sample interval
+        om = 2 * math.pi * hz
+        ph = vib_rng.uniform(0.0, 2 * math.pi, (2, 3))
+        edges = np.r_[t[0] - dt, t][:, None]
+        w = w + math.radians(ang) * np.diff(np.sin(om * edges + ph[0]), axis=0) / dt
+        f = f + vel * np.diff(np.sin(om * edges + ph[1]), axis=0) / dt
 
     def triad(scale, misalign):
         m = np.eye(3) + np.diag(rng.normal(0.0, scale, 3))

@@ -51,3 +51,20 @@ def test_harbour_unit_with_the_real_recordings_biases_is_covered(tmp_path, seed)
     assert np.all(inside >= 0.99), inside
     # honest, not blanket: the reported pitch sigma stays near the 0.2 deg limit, not beyond 0.3
     assert np.median(sig[:, 1]) < 0.3
+
+
+def test_a_vibrating_hull_keeps_the_units_grade_and_its_sigma(tmp_path):
+    """Hull vibration at the unit (10 Hz at 5 mm/s, 25 Hz at 3 mm/s): the variance of second
+    differences read it as the unit's noise and ran an ADIS16465 as the widest class, sigma 0.38
+    deg for 0.05 of error (docs/consistency.md, phase 18). The unit keeps its grade and its sigma,
+    and that sigma covers the error."""
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "vib", 1, "adis16465", DURATION_S,
+                 vibration=((10.0, 5e-3, 0.005), (25.0, 3e-3, 0.002)))
+    frames, fw = replay_in_process(rec)
+    assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+    assert np.all(np.median(sig, axis=0) < 0.1)         # the ADIS16465's sigma, not 0.38 deg
