@@ -51,21 +51,27 @@ def test_firmware_identifies_the_simulated_unit_before_aligning(grade):
 
 
 def _vibrating_unit(grade: str, fs: float, n: int, seed: int):
-    """White noise of ``grade`` with a ship's motion and hull vibration on top: lines at 10 Hz
-    (5 mm/s, 0.005 deg) and 25 Hz (3 mm/s, 0.002 deg) on every axis, within what ISO 6954 allows
-    on board; (t s, gyro rad/s, accel m/s^2)."""
+    """White noise of ``grade`` with a ship's roll and the scenario ship-vibration's hull lines on
+    top (10 Hz at 5 mm/s and 0.005 deg, 25 Hz at 3 mm/s and 0.002 deg, tools/sim/scenarios.py),
+    as the simulator makes them; (t s, gyro rad/s, accel m/s^2)."""
+    from tools.sim.scenarios import get_scenario
+    from tools.sim.sensors import vibration_increments
+
     m = imu_preset(grade)
     rng = np.random.default_rng(seed)
     t = np.arange(n) / fs
     gyro = rng.normal(0.0, m.gyro_arw * math.sqrt(fs), (n, 3))
     acc = rng.normal(0.0, m.accel_vrw * math.sqrt(fs), (n, 3)) + [0.0, 0.0, 9.81]
     gyro[:, 0] += 0.052 * 2 * math.pi / 7.0 * np.cos(2 * math.pi * t / 7.0)
-    for f, v, th in ((10.0, 5e-3, 0.005), (25.0, 3e-3, 0.002)):
-        w = 2 * math.pi * f
-        ph = rng.uniform(0.0, 2 * math.pi, (2, 3))
-        gyro += math.radians(th) * w * np.cos(w * t[:, None] + ph[0])
-        acc += v * w * np.cos(w * t[:, None] + ph[1])
-    return t, gyro, acc
+    dth, dv = vibration_increments(np.r_[t[0] - 1.0 / fs, t], get_scenario("ship-vibration").hull_vibration, rng)
+    return t, gyro + dth * fs, acc + dv * fs
+
+
+def _second_difference_densities(gyro, acc, fs: float) -> tuple[float, float]:
+    """(gyro, accel) density by the estimator before phase 18: the variance of each axis's second
+    differences, median over axes: the reference the failures are shown against."""
+    d2 = lambda x: np.median(np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, axis=0) / (6.0 * fs)))
+    return float(d2(gyro)), float(d2(acc))
 
 
 @pytest.mark.parametrize("grade", ["adis16465", "adis16470"])
@@ -81,9 +87,8 @@ def test_hull_vibration_is_not_read_as_the_units_noise(grade):
     assert gid.accel_density == pytest.approx(m.accel_vrw, rel=0.2)
     # the failure it prevents: the variance of second differences (the estimator before) reads
     # the vibration as noise, several times the unit's, and a noisier class
-    d2 = lambda x: np.sqrt(np.mean(np.diff(x, 2, axis=0) ** 2, axis=0) / (6.0 * fs))
-    old = nearest_grade(float(np.median(d2(gyro))), float(np.median(d2(acc))))
-    assert float(np.median(d2(acc))) > 5.0 * m.accel_vrw and old != grade
+    old_gyro, old_acc = _second_difference_densities(gyro, acc, fs)
+    assert old_acc > 5.0 * m.accel_vrw and nearest_grade(old_gyro, old_acc) != grade
 
 
 def test_the_noise_floor_is_unbiased_for_white_noise_at_other_rates():
@@ -114,5 +119,4 @@ def test_the_imus_own_low_pass_is_not_read_as_a_quieter_unit(fs):
     assert gid.grade == "adis16470"
     # the filter's skirt reaches into the band's top: 0.92 of the density on average
     assert gid.gyro_density == pytest.approx(m.gyro_arw, rel=0.25)
-    d2 = lambda x: np.sqrt(np.mean(np.diff(x[2:], 2, axis=0) ** 2, axis=0) / (6.0 * fs))
-    assert nearest_grade(float(np.median(d2(gyro))), float(np.median(d2(acc)))) == "adis16465"
+    assert nearest_grade(*_second_difference_densities(gyro, acc, fs)) == "adis16465"
