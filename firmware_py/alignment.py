@@ -80,6 +80,7 @@ from . import observability as obs
 from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # noqa: F401 (re-exported)
                                AlignmentConfig)
 from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
+from .consistency import master_error_variance
 from .error_model import ErrorModel, ModelParams, StateLayout
 from .imu_model import IMU_GRADES, IMU_PRESETS, WARMUP_TAU_S, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
@@ -143,6 +144,9 @@ class TransferAlignment:
         self._sigma_cache: tuple | None = None
         self.offered = False          # the last on_master set passed rule (1) of _due
         self.reanchors = 0            # restarts from a learned mounting (firmware_py/reanchor.py)
+        # the master's own attitude error (roll/pitch, heading variance, rad^2) as its newest set
+        # states it: a consider term of the reported sigma (consistency.master_error_variance)
+        self.master_att_var: tuple[float, float] = (0.0, 0.0)
         # the bias drift a measured temperature change allows: per step, tempco^2 x track.take()
         self.thermal = TemperatureTrack()
         self._tempco2 = (imu.gyro_bias_tempco ** 2, imu.accel_bias_tempco ** 2)
@@ -158,6 +162,7 @@ class TransferAlignment:
             self._init_errors = self.errors
         e = self.errors
         q_nm = euler2q(float(master.roll), float(master.pitch), float(master.heading))
+        self.master_att_var = self._master_var(master)
         rb = master.rate_body
         w_m = self._omega_nb(q_nm, tuple(float(c) for c in rb) if rb is not None else (0.0, 0.0, 0.0), lat)
         # The set is valid at its TOV (less the delay estimate), the strapdown starts at t_us: a
@@ -189,6 +194,13 @@ class TransferAlignment:
         self.hist.push(self._t_imu, self.nav.q, self.nav.v, self._w, (0.0, 0.0, 0.0, fs[0], fs[1], fs[2]))
         self._reset_filter()
         self._started = True
+
+    def _master_var(self, m: MasterMeasurement) -> tuple[float, float]:
+        """The master's own attitude-error variance as ``m`` reports it (the configured sigmas
+        where it reports none): consistency.master_error_variance."""
+        cfg = self.cfg
+        return master_error_variance(m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma,
+                                     m.heading_sigma if m.heading_sigma is not None else cfg.master_heading_sigma)
 
     def _safe_restart(self, m: MasterMeasurement, why: str) -> None:
         """Fault recovery: back to the start parameters and a coarse alignment on ``m``.
@@ -504,6 +516,7 @@ class TransferAlignment:
         vs = m.vel_sigma if m.vel_sigma is not None else cfg.master_vel_sigma
         sa = m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma
         sh = m.heading_sigma if m.heading_sigma is not None else cfg.master_heading_sigma
+        self.master_att_var = master_error_variance(sa, sh)
         rv = vs * vs
         if cfg.rate_source == "stern":   # stern gyro noise enters through w x r
             imu = cfg.imu

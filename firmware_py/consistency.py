@@ -170,13 +170,31 @@ def case_rotation_variance(element_sigma_rad: float) -> float:
 
 
 def honest_sigma(sigma: tuple, inflation: float, tilt_consider_var: float,
-                 rotation_var: float = 0.0, bias_tail_var: tuple = (0.0, 0.0, 0.0)) -> tuple:
+                 rotation_var: float = 0.0, bias_tail_var: tuple = (0.0, 0.0, 0.0),
+                 master_var: tuple = (0.0, 0.0)) -> tuple:
     """(roll, pitch, heading) 1-sigma as reported: filter sigma plus the consider terms (tilt on
     roll and pitch; ``rotation_var``, the triads' rotation against the case, on every axis: no
-    motion observes it; ``bias_tail_var``, per axis, :func:`consider_bias_tail_variance`), all
-    scaled by the NIS inflation."""
+    motion observes it; ``bias_tail_var``, per axis, :func:`consider_bias_tail_variance`;
+    ``master_var``, the master's own attitude error, :func:`master_error_variance`), all scaled
+    by the NIS inflation."""
     r, p, h = sigma
     br, bp, bh = bias_tail_var
-    return (inflation * math.sqrt(r * r + tilt_consider_var + rotation_var + br),
-            inflation * math.sqrt(p * p + tilt_consider_var + rotation_var + bp),
-            inflation * math.sqrt(h * h + rotation_var + bh))
+    mrp, mh = master_var
+    return (inflation * math.sqrt(r * r + tilt_consider_var + rotation_var + br + mrp),
+            inflation * math.sqrt(p * p + tilt_consider_var + rotation_var + bp + mrp),
+            inflation * math.sqrt(h * h + rotation_var + bh + mh))
+
+
+def master_error_variance(att_sigma: float, heading_sigma: float) -> tuple:
+    """(roll/pitch, heading) variance of the master's own attitude error, from the 1-sigmas it
+    reports (or the configured ones), rad^2.
+
+    The filter weighs each master set as if its error were white (R), so averaging many sets
+    takes its P below the master's sigma. An INS's attitude error is not white: it is the
+    Schuler (84 min) and earth-rate (24 h) oscillations of its own alignment, constant over the
+    filter's memory. Attitude matching copies it into the stern solution one to one, and no
+    stern measurement can see it: transfer alignment is relative to the master, and the
+    stern attitude's error against the world is that plus the master's (a consider term, the
+    whole reported sigma counted as slow: a master reports its filter's sigma, which is its
+    slow error)."""
+    return (att_sigma * att_sigma, heading_sigma * heading_sigma)

@@ -80,6 +80,7 @@ class _StepRecord:
     tilt_var: float = 0.0
     rotation_var: float = 0.0
     bias_tail_var: tuple = (0.0, 0.0, 0.0)
+    master_var: tuple = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -92,10 +93,11 @@ class SigmaBudget:
     rotation_var: float         # the triads' rotation against the case, rad^2 per axis
     inflation: float            # the windowed-NIS multiplier, >= 1
     bias_tail_var: tuple = (0.0, 0.0, 0.0)  # turn-on biases beyond the prior, rad^2 per axis
+    master_var: tuple = (0.0, 0.0)      # the master's own error, roll/pitch and heading, rad^2
 
     def reported(self) -> tuple[float, float, float]:
         return consistency.honest_sigma(self.filter_sigma, self.inflation, self.tilt_var, self.rotation_var,
-                                        self.bias_tail_var)
+                                        self.bias_tail_var, self.master_var)
 
 
 def channel_state(sigma_rad: float, limit_deg: float, invalid_deg: float, inconsistent: bool) -> Channel:
@@ -161,7 +163,8 @@ class AttitudeIntegrity:
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return sig
         rec = self._considered(ta)
-        return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var, rec.bias_tail_var)
+        return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var, rec.bias_tail_var,
+                                        rec.master_var)
 
     def budget(self, ta, t_us: int | None = None) -> SigmaBudget:
         """What :meth:`sigma` is made of now (a diagnostic: bench/sigma_budget.py; not per output)."""
@@ -169,7 +172,7 @@ class AttitudeIntegrity:
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return SigmaBudget(sig, 0.0, 0.0, 1.0)
         rec = self._considered(ta)
-        return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var)
+        return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var, rec.master_var)
 
     def _considered(self, ta) -> "_StepRecord":
         """This epoch's record with the consider terms of the engine ``ta`` filled in."""
@@ -190,6 +193,7 @@ class AttitudeIntegrity:
                     P[ph:ph + 3, n0:n0 + 3].tolist(), p0, imu.accel_bias_sigma ** 2, excess,
                     ta.attitude_jacobian())
             rec.rotation_var = consistency.case_rotation_variance(imu.gyro_misalign_sigma)
+            rec.master_var = ta.master_att_var     # set at a step: this epoch's
             rec.consider_kf = id(ta.kf)
         return rec
 

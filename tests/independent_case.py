@@ -43,14 +43,18 @@ class Recording:
 def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
            heave_m=0.5, speed=8.0, imu_hz: float = IMU_HZ, master_hz: float = MASTER_HZ,
            increments: bool = False, imu: ImuNoise | None = None,
-           mounting_deg: tuple | None = None, vibration: tuple = ()) -> Recording:
+           mounting_deg: tuple | None = None, vibration: tuple = (),
+           master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
     the unit's true mounting (roll, pitch, heading; the configuration always says 0);
     ``vibration``: the hull's lines at the unit, (Hz, velocity amplitude m/s, angle amplitude
     deg) each, on every axis with its own phase (the truth leaves out their thousandths of a
-    degree)."""
+    degree); ``master_error_deg``: the master's own slow attitude error (roll, pitch, heading),
+    constant over the run, on top of its white noise; ``master_sigma_deg``: the (roll/pitch,
+    heading) 1-sigma the master reports with every row (MASTER.csv's rp_sigma,heading_sigma;
+    None: no columns, the importer's defaults)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -95,14 +99,17 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     lat = np.degrees(sc.lat + np.cumsum(np.r_[0.0, v[1:, 1]]) / master_hz / rm)
     lon = np.degrees(sc.lon + np.cumsum(np.r_[0.0, v[1:, 0]]) / master_hz / (rn * math.cos(sc.lat)))
     h = tr.heave(tm)
+    slow = np.radians(master_error_deg)
+    sig_cols = "" if master_sigma_deg is None else ",rp_sigma,heading_sigma"
+    sig_vals = "" if master_sigma_deg is None else ",%.3f,%.3f" % tuple(master_sigma_deg)
     with open(d / "master.csv", "w") as fh:
-        fh.write("t,roll,pitch,heading,ve,vn,vu,lat,lon,h,wx,wy,wz\n")
+        fh.write("t,roll,pitch,heading,ve,vn,vu,lat,lon,h,wx,wy,wz" + sig_cols + "\n")
         for i in range(len(tm)):
-            e = rng.normal(0.0, MASTER_ATT_SIGMA, 3)
-            fh.write("%.6f,%.8f,%.8f,%.8f,%.5f,%.5f,%.5f,%.9f,%.9f,%.3f,%.9e,%.9e,%.9e\n" % (
+            e = rng.normal(0.0, MASTER_ATT_SIGMA, 3) + slow
+            fh.write("%.6f,%.8f,%.8f,%.8f,%.5f,%.5f,%.5f,%.9f,%.9f,%.3f,%.9e,%.9e,%.9e" % (
                 tm[i], math.degrees(roll[i] + e[0]), math.degrees(pitch[i] + e[1]),
                 math.degrees(heading[i] + e[2]) % 360.0, *(v[i] + rng.normal(0.0, MASTER_VEL_SIGMA, 3)),
-                lat[i], lon[i], h[i], *w_m[i]))
+                lat[i], lon[i], h[i], *w_m[i]) + sig_vals + "\n")
     tape = np.array(sc.lever) + rng.normal(0.0, TAPE_SIGMA_M, 3)
     (d / "config.toml").write_text("[alignment]\nlever_arm_m = [%.3f, %.3f, %.3f]\n" % tuple(tape))
     a = 0.5 * (mg - mg.T)       # the triad turned by -a against the case (bench.sigma_budget)

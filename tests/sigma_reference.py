@@ -18,4 +18,5 @@ def reported_sigma(engine, inflation: float, p0_nabla: tuple) -> tuple:
                                                    imu.accel_bias_sigma ** 2, imu.accel_bias_excess_var,
                                                    engine.attitude_jacobian())
     return consistency.honest_sigma(engine.attitude_sigma(), inflation, tilt,
-                                    consistency.case_rotation_variance(imu.gyro_misalign_sigma), tail)
+                                    consistency.case_rotation_variance(imu.gyro_misalign_sigma), tail,
+                                    engine.master_att_var)

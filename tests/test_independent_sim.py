@@ -68,3 +68,31 @@ def test_a_vibrating_hull_keeps_the_units_grade_and_its_sigma(tmp_path):
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
     assert np.all(np.median(sig, axis=0) < 0.1)         # the ADIS16465's sigma, not 0.38 deg
+
+
+@pytest.mark.interpreted_only
+def test_the_masters_own_error_is_in_the_stern_sigma(tmp_path, monkeypatch):
+    """A master of a lower grade than a laser-gyro INS (a fibre-optic AHRS: it reports 0.03 deg
+    roll/pitch and 0.1 deg heading) whose heading is 0.2 deg off, two of its own sigmas and
+    constant over the run as an INS's Schuler error is. The stern copies that error: no stern
+    measurement can see it. The filter weighs the master's sets as if their error were white and
+    averages it away, so without the master's term (before phase 19) the unit said 0.043 deg of
+    heading sigma and none of its heading was inside 3 sigma. With it the sigma covers the error
+    and is never below the master's own."""
+    from firmware_py import alignment
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "m", 3, "adis16465", DURATION_S, master_error_deg=(0.0, 0.0, 0.2),
+                 master_sigma_deg=(0.03, 0.1))
+    frames, _ = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+    assert np.all(sig[:, 2] >= 0.1) and np.all(sig[:, :2] >= 0.03)
+    assert np.median(sig[:, 2]) < 0.13        # the master's 0.1 and the unit's own, no blanket
+
+    monkeypatch.setattr(alignment, "master_error_variance", lambda att_sigma, heading_sigma: (0.0, 0.0))
+    frames, _ = replay_in_process(rec)
+    err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
+    assert np.array_equal(err0, err)          # the estimate is the same: only what it claims moves
+    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.5

@@ -85,6 +85,50 @@ def test_master_without_rates_marks_rate_invalid(tmp_path, run):
     assert nav and not any(s.rate_valid for s in nav)
 
 
+def test_master_sigmas_from_the_columns_or_the_options(tmp_path, run):
+    """MASTER_NAV carries the master's reported sigma: per row from rp_sigma,heading_sigma, else the
+    options (the firmware counts it in the stern's own sigma, consistency.master_error_variance)."""
+    _write_imu(tmp_path / "imu.csv", run)
+    _write_master(tmp_path / "master.csv", run)
+    assert main([str(tmp_path / "imu.csv"), str(tmp_path / "master.csv"), "-o", str(tmp_path / "a.log")]) == 0
+    nav = [s for _, s in _decode(tmp_path / "a.log") if isinstance(s, MasterNav)]
+    assert {round(math.degrees(s.roll_pitch_sigma), 4) for s in nav} == {0.01}
+    assert {round(math.degrees(s.heading_sigma), 4) for s in nav} == {0.03}
+    assert main([str(tmp_path / "imu.csv"), str(tmp_path / "master.csv"), "-o", str(tmp_path / "b.log"),
+                 "--master-rp-sigma-deg", "0.02", "--master-heading-sigma-deg", "0.1"]) == 0
+    nav = [s for _, s in _decode(tmp_path / "b.log") if isinstance(s, MasterNav)]
+    assert {round(math.degrees(s.roll_pitch_sigma), 4) for s in nav} == {0.02}
+    assert {round(math.degrees(s.heading_sigma), 4) for s in nav} == {0.1}
+    text = (tmp_path / "master.csv").read_text().splitlines()
+    rows = [text[0] + ",rp_sigma,heading_sigma"] + [r + f",0.05,{0.1 + 0.001 * (i % 2):.3f}"
+                                                    for i, r in enumerate(text[1:])]
+    (tmp_path / "m2.csv").write_text("\n".join(rows) + "\n")
+    assert main([str(tmp_path / "imu.csv"), str(tmp_path / "m2.csv"), "-o", str(tmp_path / "c.log"),
+                 "--master-heading-sigma-deg", "0.2"]) == 0     # the columns win over the option
+    nav = [s for _, s in _decode(tmp_path / "c.log") if isinstance(s, MasterNav)]
+    assert {round(math.degrees(s.roll_pitch_sigma), 4) for s in nav} == {0.05}
+    assert [round(math.degrees(s.heading_sigma), 4) for s in nav[:4]] == [0.1, 0.101, 0.1, 0.101]
+
+
+def test_bad_master_sigmas_are_refused(tmp_path, run, capsys):
+    hdr = "t,roll,pitch,heading,ve,vn,vu,lat,lon,h"
+    ok = "0.0,1,2,3,0,8,0,31,122,5"
+    with pytest.raises(ImportFormatError, match="rp_sigma,heading_sigma"):
+        read_master_csv(_lines(tmp_path / "m.csv", hdr + ",rp_sigma\n" + ok + ",0.01\n"))
+    with pytest.raises(ImportFormatError, match=r"'heading_sigma': 0.3 deg outside 0.001..0.255") as e:
+        read_master_csv(_lines(tmp_path / "m.csv", hdr + ",rp_sigma,heading_sigma\n" + ok + ",0.01,0.03\n"
+                               + ok.replace("0.0,", "0.1,", 1) + ",0.01,0.3\n"))
+    assert e.value.lineno == 3
+    _write_imu(tmp_path / "imu.csv", run)
+    _write_master(tmp_path / "master.csv", run)
+    with pytest.raises(SystemExit) as ex:
+        main([str(tmp_path / "imu.csv"), str(tmp_path / "master.csv"), "-o", str(tmp_path / "x.log"),
+              "--master-heading-sigma-deg", "0"])
+    assert ex.value.code == 2
+    assert "--master-heading-sigma-deg must be within 0.001..0.255" in capsys.readouterr().err
+    assert not (tmp_path / "x.log").exists()
+
+
 def _lines(path, text):
     path.write_text(text)
     return path

@@ -11,7 +11,9 @@ IMU.csv (header row required; body right-front-up):
 MASTER.csv (header row required):
   ``t`` (s, measurement time), ``roll,pitch,heading`` (deg; heading clockwise from north,
   pitch bow up, roll starboard down), ``ve,vn,vu`` (m/s), ``lat,lon`` (deg), ``h`` (m), optional
-  ``wx,wy,wz`` (rad/s, master body rate; without them RATE_VALID is false).
+  ``wx,wy,wz`` (rad/s, master body rate; without them RATE_VALID is false), optional
+  ``rp_sigma,heading_sigma`` (deg, the 1-sigma the master reported with each row; without them
+  ``--master-rp-sigma-deg`` and ``--master-heading-sigma-deg``).
 Times of both files are on one clock; the log's timestamps are arrival times: IMU rows
 ``--imu-latency-us`` after ``t``, master rows ``--master-latency-us`` after ``t``.
 """
@@ -38,6 +40,12 @@ IMU_RATE_COLS = ("gx", "gy", "gz", "ax", "ay", "az")
 IMU_INC_COLS = ("dthx", "dthy", "dthz", "dvx", "dvy", "dvz")
 MASTER_COLS = ("t", "roll", "pitch", "heading", "ve", "vn", "vu", "lat", "lon", "h")
 MASTER_RATE_COLS = ("wx", "wy", "wz")
+MASTER_SIGMA_COLS = ("rp_sigma", "heading_sigma")
+# what MASTER_NAV's ROLL_PITCH_SIGMA / HEADING_SIGMA carry (dbc/shipatt_v1.dbc: 0.001 deg steps,
+# 0 = not reported): a reported sigma must round to a step and fit
+MASTER_SIGMA_RANGE_DEG = (0.001, 0.255)
+DEFAULT_MASTER_RP_SIGMA_DEG = 0.01
+DEFAULT_MASTER_HEADING_SIGMA_DEG = 0.03
 
 
 class ImportFormatError(ValueError):
@@ -64,6 +72,7 @@ class MasterRecord:
     vel: np.ndarray        # (N, 3) ENU m/s
     lla: np.ndarray        # (N, 3) lat, lon rad, h m
     rate: np.ndarray | None  # (N, 3) rad/s or None
+    sigma: np.ndarray | None = None  # (N, 2) reported roll/pitch and heading 1-sigma, deg, or None
 
 
 def _is_number(text: str) -> bool:
@@ -171,30 +180,43 @@ def read_imu_csv(path) -> ImuRecord:
 
 
 def read_master_csv(path) -> MasterRecord:
-    cols, lines = _read_table(path, MASTER_COLS, MASTER_RATE_COLS)
+    cols, lines = _read_table(path, MASTER_COLS, MASTER_RATE_COLS + MASTER_SIGMA_COLS)
     present = [c for c in MASTER_RATE_COLS if c in cols]
     if present and len(present) != 3:
         raise ImportFormatError(path, 1, f"rate columns need all of wx,wy,wz, found {present}")
+    sig_present = [c for c in MASTER_SIGMA_COLS if c in cols]
+    if sig_present and len(sig_present) != 2:
+        raise ImportFormatError(path, 1, f"sigma columns need both rp_sigma,heading_sigma, found {sig_present}")
+    lo, hi = MASTER_SIGMA_RANGE_DEG
+    for name in sig_present:
+        bad = np.flatnonzero(~((cols[name] >= lo) & (cols[name] <= hi)))
+        if len(bad):
+            i = bad[0]
+            raise ImportFormatError(path, int(lines[i]), f"column {name!r}: {float(cols[name][i]):g} deg "
+                                    f"outside {lo:g}..{hi:g} (what MASTER_NAV carries)")
     t_us = _times(path, cols["t"], lines)
     for name, lim in (("roll", 180.0), ("pitch", 90.0), ("lat", 90.0), ("lon", 360.0)):
         bad = np.flatnonzero(np.abs(cols[name]) > lim)
         if len(bad):
             i = bad[0]
-            raise ImportFormatError(path, int(lines[i]), f"column {name!r}: {cols[name][i]!r} deg "
+            raise ImportFormatError(path, int(lines[i]), f"column {name!r}: {float(cols[name][i]):g} deg "
                                     f"outside +-{lim:g}")
     att = np.stack([cols["roll"], cols["pitch"], cols["heading"] % 360.0], axis=-1) * DEG
     vel = np.stack([cols["ve"], cols["vn"], cols["vu"]], axis=-1)
     lla = np.stack([cols["lat"] * DEG, cols["lon"] * DEG, cols["h"]], axis=-1)
     rate = np.stack([cols[c] for c in MASTER_RATE_COLS], axis=-1) if present else None
-    return MasterRecord(t_us, att, vel, lla, rate)
+    sigma = np.stack([cols[c] for c in MASTER_SIGMA_COLS], axis=-1) if sig_present else None
+    return MasterRecord(t_us, att, vel, lla, rate, sigma)
 
 
 def imported_frames(imu: ImuRecord, master: MasterRecord, codec, imu_latency_us: int = 300,
                     master_latency_us: int = 0, position_rate_hz: float = 10.0,
-                    rp_sigma_deg: float = 0.01, heading_sigma_deg: float = 0.03,
+                    rp_sigma_deg: float = DEFAULT_MASTER_RP_SIGMA_DEG,
+                    heading_sigma_deg: float = DEFAULT_MASTER_HEADING_SIGMA_DEG,
                     vel_sigma: float = 0.05, pos_sigma: float = 1.0,
                     frame_time_us: int = 250) -> Iterator[tuple[int, int, bytes]]:
-    """(arrival us, can_id, data) for all IMU, master and position sets, in arrival order."""
+    """(arrival us, can_id, data) for all IMU, master and position sets, in arrival order
+    (``rp_sigma_deg``/``heading_sigma_deg``: the master's sigmas where ``master`` has none)."""
     import heapq
 
     from firmware_py.frames import ImuSample, MasterMode, MasterNav, MasterPosition
@@ -216,14 +238,18 @@ def imported_frames(imu: ImuRecord, master: MasterRecord, codec, imu_latency_us:
         period = int(round(1e6 / position_rate_hz)) if position_rate_hz > 0 else 0
         next_pos = None
         has_rate = master.rate is not None
+        n = len(master.t_us)
+        sig = (master.sigma if master.sigma is not None
+               else np.tile([rp_sigma_deg, heading_sigma_deg], (n, 1))) * DEG
         for j, t in enumerate(master.t_us.tolist()):
             r, p, h = master.att[j].tolist()
+            s_rp, s_h = sig[j].tolist()
             m = MasterNav(tov_us=t, vel_enu=tuple(master.vel[j].tolist()), roll=r, pitch=p,
                           heading=h,
                           rate_body=tuple(master.rate[j].tolist()) if has_rate else (0.0, 0.0, 0.0),
                           mode=MasterMode.NAVIGATION, att_valid=True, vel_valid=True,
                           rate_valid=has_rate, pos_valid=True,
-                          roll_pitch_sigma=rp_sigma_deg * DEG, heading_sigma=heading_sigma_deg * DEG,
+                          roll_pitch_sigma=s_rp, heading_sigma=s_h,
                           vel_sigma=vel_sigma)
             base = t + master_latency_us
             frames = codec.encode_master(m)
@@ -280,8 +306,18 @@ def main(argv=None) -> int:
                     help="master output latency (arrival after the measurement time), us (default: %(default)s)")
     ap.add_argument("--position-rate", type=float, default=10.0,
                     help="position sets per s, 0: none (default: %(default)s)")
+    ap.add_argument("--master-rp-sigma-deg", type=float, default=DEFAULT_MASTER_RP_SIGMA_DEG,
+                    help="the master's roll/pitch 1-sigma, deg, sent where MASTER.csv has no rp_sigma "
+                         "column (its data sheet; default: %(default)s)")
+    ap.add_argument("--master-heading-sigma-deg", type=float, default=DEFAULT_MASTER_HEADING_SIGMA_DEG,
+                    help="the master's heading 1-sigma, deg, sent where MASTER.csv has no heading_sigma "
+                         "column (default: %(default)s)")
     ap.add_argument("--channel", default="can0", help="channel name written in the log (default: %(default)s)")
     args = ap.parse_args(argv)
+    lo, hi = MASTER_SIGMA_RANGE_DEG
+    for name in ("master_rp_sigma_deg", "master_heading_sigma_deg"):
+        if not lo <= getattr(args, name) <= hi:
+            ap.error(f"--{name.replace('_', '-')} must be within {lo:g}..{hi:g} (what MASTER_NAV carries)")
     from drivers.outfiles import OutputError, OutputFiles, refuse_inputs
     for name in ("imu_latency_us", "master_latency_us"):
         if getattr(args, name) < 0:
@@ -303,7 +339,8 @@ def main(argv=None) -> int:
     with OutputFiles(inputs=[args.imu_csv, args.master_csv]) as outs, \
             LogWriter(outs.path(args.output), args.channel, flush_every=0) as w:
         for t, cid, data in imported_frames(imu, master, Codec.from_file(), args.imu_latency_us,
-                                            args.master_latency_us, args.position_rate):
+                                            args.master_latency_us, args.position_rate,
+                                            args.master_rp_sigma_deg, args.master_heading_sigma_deg):
             w.write(t, cid, data)
             n += 1
     print(f"shipatt import: {len(imu.t_us)} IMU rows, {len(master.t_us)} master rows -> "
