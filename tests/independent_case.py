@@ -44,7 +44,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
            heave_m=0.5, speed=8.0, imu_hz: float = IMU_HZ, master_hz: float = MASTER_HZ,
            increments: bool = False, imu: ImuNoise | None = None,
            mounting_deg: tuple | None = None, vibration: tuple = (),
-           master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None) -> Recording:
+           master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None,
+           flexure_scale: float | tuple = 1.0) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
@@ -54,12 +55,14 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     degree); ``master_error_deg``: the master's own slow attitude error (roll, pitch, heading),
     constant over the run, on top of its white noise; ``master_sigma_deg``: the (roll/pitch,
     heading) 1-sigma the master reports with every row (MASTER.csv's rp_sigma,heading_sigma;
-    None: no columns, the importer's defaults)."""
+    None: no columns, the importer's defaults); ``flexure_scale``: the hull's dynamic flexure
+    between master and unit, times its default 1/1.5/0.5 arcmin (one factor, or one per axis)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
                   flex_static=(2 * ARCMIN, 0.5 * ARCMIN, 1 * ARCMIN),
-                  flex_sigma=(1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN),
+                  flex_sigma=tuple(k * f for k, f in zip(np.broadcast_to(flexure_scale, 3),
+                                                         (1 * ARCMIN, 1.5 * ARCMIN, 0.5 * ARCMIN))),
                   **({} if mounting_deg is None else {"mounting": tuple(m * DEG for m in mounting_deg)}))
     tr = Truth(sc)
     rng = np.random.default_rng([seed, 4242])
