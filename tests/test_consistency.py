@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from firmware_py.consistency import (NisMonitor, NisMonitorConfig, consider_tilt_variance,
-                                     honest_sigma)
+                                     honest_sigma, master_error_variance)
 
 
 def _feed(mon, rng, scale, n):
@@ -78,6 +78,22 @@ def test_honest_sigma_calm_sea_consumer_case():
     assert 3 * math.degrees(r) > 0.3 and 3 * math.degrees(p) > 0.3
     assert math.degrees(h) == pytest.approx(math.hypot(0.05, 0.1), rel=1e-9)   # no tilt term
     assert honest_sigma((f, f, f), 2.0, 0.0) == pytest.approx((2 * f, 2 * f, 2 * f))
+
+
+def test_the_reported_sigma_is_never_below_the_masters():
+    # a filter that has averaged a 0.1 deg master heading down to 0.02 deg: the stern copies the
+    # master's (slow) error, so the reported heading is at least the master's own sigma, on the
+    # channel it belongs to (roll/pitch take the master's roll/pitch sigma, heading its heading)
+    f = math.radians(0.02)
+    mv = master_error_variance(math.radians(0.03), math.radians(0.1))
+    r, p, h = honest_sigma((f, f, f), 1.0, 0.0, 0.0, (0.0, 0.0, 0.0), mv)
+    assert math.degrees(r) == pytest.approx(math.hypot(0.02, 0.03), rel=1e-9)
+    assert math.degrees(p) == pytest.approx(math.hypot(0.02, 0.03), rel=1e-9)
+    assert math.degrees(h) == pytest.approx(math.hypot(0.02, 0.1), rel=1e-9)
+    assert math.degrees(h) >= 0.1
+    # the NIS inflation scales it with the rest; no master term, no change
+    assert honest_sigma((f, f, f), 2.0, 0.0, 0.0, (0.0, 0.0, 0.0), mv)[2] == pytest.approx(2 * h)
+    assert honest_sigma((f, f, f), 1.0, 0.0) == pytest.approx((f, f, f))
 
 
 def test_case_rotation_variance_is_the_antisymmetric_part_of_a_full_misalignment_matrix():
