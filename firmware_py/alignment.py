@@ -162,7 +162,7 @@ class TransferAlignment:
             self._init_errors = self.errors
         e = self.errors
         q_nm = euler2q(float(master.roll), float(master.pitch), float(master.heading))
-        self.master_att_var = self._master_var(master)
+        self.master_att_var = master_error_variance(*self._master_att_sigmas(master))
         rb = master.rate_body
         w_m = self._omega_nb(q_nm, tuple(float(c) for c in rb) if rb is not None else (0.0, 0.0, 0.0), lat)
         # The set is valid at its TOV (less the delay estimate), the strapdown starts at t_us: a
@@ -195,12 +195,12 @@ class TransferAlignment:
         self._reset_filter()
         self._started = True
 
-    def _master_var(self, m: MasterMeasurement) -> tuple[float, float]:
-        """The master's own attitude-error variance as ``m`` reports it (the configured sigmas
-        where it reports none): consistency.master_error_variance."""
+    def _master_att_sigmas(self, m: MasterMeasurement) -> tuple[float, float]:
+        """The (roll/pitch, heading) 1-sigma of ``m``'s attitude: what the master reports, the
+        configured sigmas where it reports none (R of each step, and the master's consider term)."""
         cfg = self.cfg
-        return master_error_variance(m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma,
-                                     m.heading_sigma if m.heading_sigma is not None else cfg.master_heading_sigma)
+        return (m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma,
+                m.heading_sigma if m.heading_sigma is not None else cfg.master_heading_sigma)
 
     def _safe_restart(self, m: MasterMeasurement, why: str) -> None:
         """Fault recovery: back to the start parameters and a coarse alignment on ``m``.
@@ -514,8 +514,7 @@ class TransferAlignment:
         c_ref = q2dcm(qmul(q_nm, self.anchor.q_ms0))
         H = meas.build_H(L, c_nm, w_m, c_ref, a_n, w_ns_n, cfg.h_variant, out=self._H)
         vs = m.vel_sigma if m.vel_sigma is not None else cfg.master_vel_sigma
-        sa = m.att_sigma if m.att_sigma is not None else cfg.master_att_sigma
-        sh = m.heading_sigma if m.heading_sigma is not None else cfg.master_heading_sigma
+        sa, sh = self._master_att_sigmas(m)
         self.master_att_var = master_error_variance(sa, sh)
         rv = vs * vs
         if cfg.rate_source == "stern":   # stern gyro noise enters through w x r
