@@ -86,8 +86,9 @@ def test_master_without_rates_marks_rate_invalid(tmp_path, run):
 
 
 def test_master_sigmas_from_the_columns_or_the_options(tmp_path, run):
-    """MASTER_NAV carries the master's reported sigma: per row from rp_sigma,heading_sigma, else the
-    options (the firmware counts it in the stern's own sigma, consistency.master_error_variance)."""
+    """MASTER_ATT and MASTER_HEADING carry the master's reported sigma: per row from
+    rp_sigma,heading_sigma, else the options (the firmware counts it in the stern's own sigma,
+    consistency.master_error_variance)."""
     _write_imu(tmp_path / "imu.csv", run)
     _write_master(tmp_path / "master.csv", run)
     assert main([str(tmp_path / "imu.csv"), str(tmp_path / "master.csv"), "-o", str(tmp_path / "a.log")]) == 0

@@ -41,8 +41,8 @@ IMU_INC_COLS = ("dthx", "dthy", "dthz", "dvx", "dvy", "dvz")
 MASTER_COLS = ("t", "roll", "pitch", "heading", "ve", "vn", "vu", "lat", "lon", "h")
 MASTER_RATE_COLS = ("wx", "wy", "wz")
 MASTER_SIGMA_COLS = ("rp_sigma", "heading_sigma")
-# what MASTER_NAV's ROLL_PITCH_SIGMA / HEADING_SIGMA carry (dbc/shipatt_v1.dbc: 0.001 deg steps,
-# 0 = not reported): a reported sigma must round to a step and fit
+# what MASTER_ATT's ROLL_PITCH_SIGMA and MASTER_HEADING's HEADING_SIGMA carry (dbc/shipatt_v1.dbc:
+# 0.001 deg steps, 0 = not reported): a reported sigma must round to a step and fit
 MASTER_SIGMA_RANGE_DEG = (0.001, 0.255)
 DEFAULT_MASTER_RP_SIGMA_DEG = 0.01
 DEFAULT_MASTER_HEADING_SIGMA_DEG = 0.03
@@ -193,7 +193,7 @@ def read_master_csv(path) -> MasterRecord:
         if len(bad):
             i = bad[0]
             raise ImportFormatError(path, int(lines[i]), f"column {name!r}: {float(cols[name][i]):g} deg "
-                                    f"outside {lo:g}..{hi:g} (what MASTER_NAV carries)")
+                                    f"outside {lo:g}..{hi:g} (what MASTER_ATT/MASTER_HEADING carry)")
     t_us = _times(path, cols["t"], lines)
     for name, lim in (("roll", 180.0), ("pitch", 90.0), ("lat", 90.0), ("lon", 360.0)):
         bad = np.flatnonzero(np.abs(cols[name]) > lim)
@@ -317,7 +317,7 @@ def main(argv=None) -> int:
     lo, hi = MASTER_SIGMA_RANGE_DEG
     for name in ("master_rp_sigma_deg", "master_heading_sigma_deg"):
         if not lo <= getattr(args, name) <= hi:
-            ap.error(f"--{name.replace('_', '-')} must be within {lo:g}..{hi:g} (what MASTER_NAV carries)")
+            ap.error(f"--{name.replace('_', '-')} must be within {lo:g}..{hi:g} (what MASTER_ATT/MASTER_HEADING carry)")
     from drivers.outfiles import OutputError, OutputFiles, refuse_inputs
     for name in ("imu_latency_us", "master_latency_us"):
         if getattr(args, name) < 0:
