@@ -80,7 +80,6 @@ class _StepRecord:
     tilt_var: float = 0.0
     rotation_var: float = 0.0
     bias_tail_var: tuple = (0.0, 0.0, 0.0)
-    master_var: tuple = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -164,7 +163,7 @@ class AttitudeIntegrity:
             return sig
         rec = self._considered(ta)
         return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var, rec.bias_tail_var,
-                                        rec.master_var)
+                                        ta.master_att_var)
 
     def budget(self, ta, t_us: int | None = None) -> SigmaBudget:
         """What :meth:`sigma` is made of now (a diagnostic: bench/sigma_budget.py; not per output)."""
@@ -172,7 +171,8 @@ class AttitudeIntegrity:
         if not self.enabled or ta.kf is None or self._p0_nabla is None:
             return SigmaBudget(sig, 0.0, 0.0, 1.0)
         rec = self._considered(ta)
-        return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var, rec.master_var)
+        return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var,
+                           ta.master_att_var)
 
     def _considered(self, ta) -> "_StepRecord":
         """This epoch's record with the consider terms of the engine ``ta`` filled in."""
@@ -193,7 +193,6 @@ class AttitudeIntegrity:
                     P[ph:ph + 3, n0:n0 + 3].tolist(), p0, imu.accel_bias_sigma ** 2, excess,
                     ta.attitude_jacobian())
             rec.rotation_var = consistency.case_rotation_variance(imu.gyro_misalign_sigma)
-            rec.master_var = ta.master_att_var     # set at a step: this epoch's
             rec.consider_kf = id(ta.kf)
         return rec
 
