@@ -96,3 +96,19 @@ def test_the_masters_own_error_is_in_the_stern_sigma(tmp_path, monkeypatch):
     err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
     assert np.array_equal(err0, err)          # the estimate is the same: only what it claims moves
     assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.5
+
+
+def test_a_hull_flexing_three_times_the_configured_level_is_covered(tmp_path):
+    """The hull's dynamic flexure between master and unit at 3x what the default model assumes
+    (3/4.5/1.5 arcmin against 1.5): the unit keeps its grade and its sigma covers the error. At 6x
+    it does not (docs/consistency.md, phase 19: open); this seed is the one whose heading suffers
+    most there (0.013/0.037/0.095/0.175 deg at 0/1/3/6x over 180 s)."""
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "flex", 2, "adis16465", DURATION_S, flexure_scale=3.0)
+    frames, fw = replay_in_process(rec)
+    assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+    assert np.all(np.median(sig, axis=0) < 0.1)         # covered by the ADIS16465's own sigma
