@@ -82,6 +82,7 @@ from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # no
 from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
 from .consistency import master_error_variance
 from .error_model import ErrorModel, ModelParams, StateLayout
+from .flexure_level import FlexureLevel
 from .imu_model import IMU_GRADES, IMU_PRESETS, WARMUP_TAU_S, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
 from .reanchor import MAX_RESTARTS, MountingAnchor
@@ -144,11 +145,17 @@ class TransferAlignment:
         self._sigma_cache: tuple | None = None
         self.offered = False          # the last on_master set passed rule (1) of _due
         self.reanchors = 0            # restarts from a learned mounting (firmware_py/reanchor.py)
+        self.reanchor_reason = ""     # why the last one (the mounting, or the hull's flexure level)
         # the master's own attitude error (roll/pitch, heading variance, rad^2) as its newest set
         # states it: a consider term of the reported sigma (consistency.master_error_variance)
         self.master_att_var: tuple[float, float] = (0.0, 0.0)
         # the bias drift a measured temperature change allows: per step, tempco^2 x track.take()
         self.thermal = TemperatureTrack()
+        # the hull's flexure level learned from the flexure states (firmware_py/flexure_level.py):
+        # a fact of the hull, so it outlives the filter's restarts
+        self.flex_level = FlexureLevel(cfg.flexure_sigma)
+        self._adapt_flex = (cfg.adaptive_flexure and cfg.filter == "robust"
+                            and self.layout.flex is not None)
         self._tempco2 = (imu.gyro_bias_tempco ** 2, imu.accel_bias_tempco ** 2)
         ix = np.arange(self.layout.n)
         self._bias_diag = (ix[self.layout.eps], ix[self.layout.nabla])
@@ -211,10 +218,11 @@ class TransferAlignment:
         self._fault(why)
         self._start_again(m, self._init_errors)
 
-    def _reanchor(self, m: MasterMeasurement) -> None:
+    def _reanchor(self, m: MasterMeasurement, why: str) -> None:
         """Start the filter again from the learned mounting, the other parameters back to their
-        start values (firmware_py/reanchor.py says why)."""
+        start values (firmware_py/reanchor.py says why; ``why``: the loop's event says it)."""
         self.reanchors += 1
+        self.reanchor_reason = why
         self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms))
 
     def _start_again(self, m: MasterMeasurement, errors: SensorErrors) -> None:
@@ -237,9 +245,11 @@ class TransferAlignment:
         assert nav is not None          # the filter starts on a started strapdown
         c_ns = q2dcm(nav.q)
         p_mu = np.eye(3) * cfg.mounting_sigma ** 2
-        p_th = np.eye(3) * cfg.flexure_sigma ** 2
+        p_th = np.diag([cfg.flexure_sigma ** 2 * k for k in self.flex_level.scale])
         p_phi = P[L.phi, L.phi] + c_ns @ p_mu @ c_ns.T
         if L.flex is not None:
+            P[L.flex, L.flex] = p_th            # the level learned before a restart, if any
+            P[L.flex_rate, L.flex_rate] = p_th * cfg.flexure_beta ** 2
             p_phi = p_phi + c_ns @ p_th @ c_ns.T
             P[L.phi, L.flex] = c_ns @ p_th
             P[L.flex, L.phi] = (c_ns @ p_th).T
@@ -255,6 +265,8 @@ class TransferAlignment:
     def _reset_filter(self) -> None:
         cfg = self.cfg
         P0 = self._initial_P()
+        self._flex_start_scale = tuple(self.flex_level.scale)   # the level this run starts at
+        self._flex_moved = False
         self._p0_start = (np.diag(P0).copy(), self._t_filter)     # the observability's reference
         x0 = np.zeros(self.layout.n)
         if cfg.filter == "robust":
@@ -382,14 +394,21 @@ class TransferAlignment:
 
     def calibration(self) -> dict:
         """Warm-start values (firmware_py.calibration.FIELDS): mounting (rad), lever arm (m),
-        biases, delay (s), gyro scale."""
-        return self.errors.to_calibration()
+        biases, delay (s), gyro scale; the hull's flexure level once one was learned."""
+        cal = self.errors.to_calibration()
+        if self._adapt_flex and self.flex_level.scale != [1.0, 1.0, 1.0]:
+            cal["flexure_level"] = self.flex_level.sigma_factor()
+        return cal
 
     def load_calibration(self, d: dict) -> None:
         """Apply a :meth:`calibration` dict, or part of one (before :meth:`start`; priors keep
         their sigmas). Validated by :func:`firmware_py.calibration.validate` (CalibrationError,
         a ValueError, when unusable)."""
-        self.errors = self.errors.with_calibration(calmod.validate(d, partial=True))
+        cal = calmod.validate(d, partial=True)
+        self.errors = self.errors.with_calibration(cal)
+        if "flexure_level" in cal and self._adapt_flex:     # the hull as learned before
+            self.flex_level.preset(cal["flexure_level"])
+            self.model.set_flexure_scale(self.flex_level.scale)
 
     # ------------------------------------------------------------------ filter step
     def _due(self, tov_us: int) -> bool:
@@ -528,6 +547,12 @@ class TransferAlignment:
         R = np.diag([rv, rv, rv, sa * sa, sa * sa, sh * sh])
 
         info = self.kf.update(z, H, R)
+        if self._adapt_flex:
+            fx = L.flex
+            fl = self.flex_level
+            if fl.observe(self.kf.x[fx].tolist(), self.kf.P.diagonal()[fx].tolist(), dt):
+                self.model.set_flexure_scale(fl.scale)
+                self._flex_moved = True
 
         # ---- health, then feedback
         x, P = self.kf.x, self.kf.P
@@ -542,14 +567,20 @@ class TransferAlignment:
         else:
             self.healthy = True
             self._feedback(x, t_eval)
-            if (L.mount is not None and self.reanchors < MAX_RESTARTS
+            if (self._flex_moved and self.reanchors < MAX_RESTARTS
+                    and self.flex_level.restart_due(self._flex_start_scale)):
+                fx, fy, fz = (60.0 * math.degrees(cfg.flexure_sigma) * k for k in self.flex_level.sigma_factor())
+                self._reanchor(m, f"the hull flexes more than flexure_sigma_arcmin (learned "
+                                  f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)")
+            elif (L.mount is not None and self.reanchors < MAX_RESTARTS
                     and self.anchor.restart_due(self.errors.q_ms, t_eval,
                                                 math.sqrt(float(self.kf.P.diagonal()[L.mount].max())))):
-                self._reanchor(m)
+                self._reanchor(m, "mounting far from the configured one")
         self._updates += 1
         res = UpdateResult(t_eval, tuple(info.innovation.tolist()), float(info.nis[0]),
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),
-                           tuple(info.r_ratio.tolist()), ok)
+                           tuple(info.r_ratio.tolist()), ok,
+                           self.flex_level.mismatch(self._flex_start_scale) if self._adapt_flex else 1.0)
         self._last_update = res
         return res
 

@@ -68,6 +68,9 @@ class AlignmentConfig:
     delay_sigma: float = 0.02              # s
     flexure_sigma: float = radians(1.5 / 60.0)  # rad, per axis (dynamic part)
     flexure_beta: float = 2.146 / 8.0      # rad/s (correlation time ~8 s)
+    # robust filter: the flexure level learned from the attitude channels, flexure_sigma the
+    # floor (firmware_py/flexure_level.py); False: flexure_sigma as configured, always
+    adaptive_flexure: bool = True
     init_vel_sigma: float = 0.1            # m/s, beyond the lever-arm uncertainty
     bias_model_tau_s: float = 3600.0       # filter's Markov tau for eps/nabla (>= the IMU's)
     sage_husa_b: float = 0.98              # fading factor b (paper and robust)
@@ -147,4 +150,5 @@ class AlignmentConfig:
                    flexure_sigma=radians(a.flexure_sigma_arcmin / 60.0),
                    # 2nd-order Markov: beta = 2.146 / correlation time
                    flexure_beta=2.146 / a.flexure_tau_s,
+                   adaptive_flexure=a.adaptive_flexure,
                    max_master_age_s=thresholds.max_master_age_s)

@@ -29,6 +29,9 @@ class UpdateResult:
     accepted_att: bool
     r_ratio: tuple              # adapted R / nominal R per channel
     healthy: bool
+    # the flexure states' spread over the level this filter run started with, the largest axis
+    # (firmware_py/flexure_level.py; 1: as modelled)
+    flexure_mismatch: float = 1.0
 
     @property
     def accepted(self) -> bool:

@@ -18,6 +18,8 @@ import json
 import math
 import zlib
 
+from .flexure_level import LEVEL_CEILING
+
 FORMAT = "shipatt-calibration"
 VERSION = 1
 
@@ -33,6 +35,10 @@ FIELDS: dict[str, tuple[int, float]] = {
 # accepted when present (a partial or in-memory calibration), never required of a v1 document
 OPTIONAL_FIELDS: dict[str, tuple[int, float]] = {
     "accel_scale": (6, 0.1),           # accelerometer scale factors and misalignments
+    # the hull's flexure level learned (firmware_py/flexure_level.py), in sigma over the configured
+    # flexure_sigma_arcmin per stern body axis; written only once one is above 1. A firmware
+    # before it refuses such a file as having an unknown key and starts cold (phase 20)
+    "flexure_level": (3, LEVEL_CEILING),
 }
 
 

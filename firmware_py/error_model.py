@@ -186,6 +186,15 @@ class ErrorModel:
         # set to their exact closed forms (see _flex_block)
         self._flex_ix = (np.ix_(np.r_[L.flex, L.flex_rate], np.r_[L.flex, L.flex_rate])
                          if L.flex is not None else None)
+        # the flexure's process-noise variance per stern body axis over the configured level
+        # (firmware_py/flexure_level.py learns it; 1 = the configured hull)
+        self._flex_q_mask = _KRON_I3
+
+    def set_flexure_scale(self, scale) -> None:
+        """The flexure's variance per body axis over the configured level (each >= 1)."""
+        s = np.asarray(scale, dtype=float)
+        self._flex_q_mask = np.kron(np.ones((2, 2)), np.diag(s))
+        self._flex_cache = None
 
     def F(self, c_nb: np.ndarray, f_n, v_n, lat: float, h: float, w_b=None,
           f_b=None) -> np.ndarray:
@@ -273,7 +282,8 @@ class ErrorModel:
         q22 = bs2 - (a21 * p21 + a22 * p22)
         p2 = np.array(((p11, p12), (p21, p22)))
         q2 = np.array(((q11, q12), (q21, q22)))
-        return p2[_KRON_GATHER] * _KRON_I3, q2[_KRON_GATHER] * _KRON_I3
+        # each axis is the same stationary process with its own variance: Qd scales with it
+        return p2[_KRON_GATHER] * _KRON_I3, q2[_KRON_GATHER] * self._flex_q_mask
 
 
 # kron(M, I3) for a 2x2 M as M[gather] * mask: block (i, j) of the 6x6 is M[i, j] I3

@@ -406,7 +406,7 @@ class Firmware:
         if self.ta.reanchors != self._last_reanchors:
             self._last_reanchors = self.ta.reanchors
             r, p, h = (math.degrees(a) for a in self.ta.errors.mounting_signed)
-            self._event(now_us, f"mounting far from the configured one: filter restarted from the learned "
+            self._event(now_us, f"{self.ta.reanchor_reason}: filter restarted from the learned "
                                 f"mounting_deg = [{r:.2f}, {p:.2f}, {h:.2f}]")
             if self.modes.mode is Mode.ALIGNED:
                 self._set_mode(now_us, Mode.FINE, "restarted from the learned mounting")

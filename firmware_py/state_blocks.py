@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from .flexure_level import LEVEL_CEILING
 from .quat import qmul, qnormalize, rv2q
 
 
@@ -75,8 +76,9 @@ BLOCKS: tuple[Block, ...] = (
           lambda c: 10 * c.mounting_sigma + 0.05, "q_ms", rotate_right),
     Block("delay", 1, "estimate_delay", lambda c: [c.delay_sigma ** 2],
           lambda c: c.max_master_age_s, "delay", add_scalar),
+    # its bound allows the highest level firmware_py/flexure_level.py may learn
     Block("flex", 3, "estimate_flexure", lambda c: [c.flexure_sigma ** 2] * 3,
-          lambda c: 20 * c.flexure_sigma + 0.01),
+          lambda c: 20 * c.flexure_sigma * (LEVEL_CEILING if c.adaptive_flexure else 1.0) + 0.01),
     Block("flex_rate", 3, "estimate_flexure",
           lambda c: [(c.flexure_sigma * c.flexure_beta) ** 2] * 3, None),
     Block("gscale", 6, "estimate_gyro_scale",
