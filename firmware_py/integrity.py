@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from . import consistency
+from .flexure_level import RISE_RATIO as FLEX_MISMATCH_BOUND
 from .frames import Integrity
 
 Channel = Integrity     # a channel's state is what goes on the wire (v1.1 RP_/HEADING_INTEGRITY)
@@ -124,6 +125,9 @@ class AttitudeIntegrity:
         # the epoch, the one key of the per-step record (_step_record)
         self._epoch = 0
         self._record: _StepRecord | None = None
+        # the newest step's flexure mismatch (UpdateResult.flexure_mismatch): beyond its bound the
+        # hull bends more than the running filter models, which its NIS cannot show
+        self._flex_mismatch = 1.0
         # assess returns one of a few IntegrityStates (3 x 3 channel states, tight, two window
         # verdicts): each built once, at its first use, then shared (frozen; building one costs
         # more than the rest of assess, once per IMU sample)
@@ -136,12 +140,14 @@ class AttitudeIntegrity:
         the consider term measures observability against."""
         self.nis.reset()
         self._epoch += 1
+        self._flex_mismatch = 1.0
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 3))
 
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.nis.update((result.nis_vel, result.nis_att))
+        self._flex_mismatch = getattr(result, "flexure_mismatch", 1.0)
         self._epoch += 1
 
     def _step_record(self) -> "_StepRecord":
@@ -151,8 +157,16 @@ class AttitudeIntegrity:
             mon = self.nis
             consistent = mon.consistent()
             inconsistent = mon.full() and not consistent
-            rec = self._record = _StepRecord(self._epoch, consistent, mon.too_large(), inconsistent,
-                                             mon.inflation(), consistent * 2 + inconsistent)
+            too_large, inflation = mon.too_large(), mon.inflation()
+            fm = self._flex_mismatch
+            if fm > FLEX_MISMATCH_BOUND:
+                # the hull model is contradicted: the same verdict as innovations too large for
+                # it (DEGRADED, not ALIGNED, STATUS_INCONSISTENT), and the sigma widened by the
+                # factor the relative motion exceeds the model (docs/consistency.md, phase 20)
+                consistent, inconsistent, too_large = False, True, True
+                inflation = max(inflation, min(math.sqrt(fm / FLEX_MISMATCH_BOUND), mon.cfg.max_inflation))
+            rec = self._record = _StepRecord(self._epoch, consistent, too_large, inconsistent,
+                                             inflation, consistent * 2 + inconsistent)
         return rec
 
     def sigma(self, ta, t_us: int | None = None) -> tuple[float, float, float]:

@@ -511,7 +511,7 @@ struct shipatt_v1_stern_time_t {
     uint8_t status_time_invalid;
 
     /**
-     * Status bit 11 (v1.1): The windowed NIS (normalized innovation squared) of the filter is outside its two-sided 99 % chi-square bounds: the filter's model disagrees with the measurements; the reported sigma is already widened, STATUS_ALIGNED is clear. 0 from a v1.0 unit.
+     * Status bit 11 (v1.1): The windowed NIS (normalized innovation squared) of the filter is outside its two-sided 99 % chi-square bounds, or the hull flexes beyond the level the running filter models (its flexure states spread more than 3x that level's variance): the filter's model disagrees with the measurements; the reported sigma is already widened, STATUS_ALIGNED is clear. 0 from a v1.0 unit.
      *
      * Range: 0..1 (0..1 -)
      * Scale: 1
