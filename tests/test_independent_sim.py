@@ -100,9 +100,9 @@ def test_the_masters_own_error_is_in_the_stern_sigma(tmp_path, monkeypatch):
 
 def test_a_hull_flexing_three_times_the_configured_level_is_covered(tmp_path):
     """The hull's dynamic flexure between master and unit at 3x what the default model assumes
-    (3/4.5/1.5 arcmin against 1.5): the unit keeps its grade and its sigma covers the error. At 6x
-    it does not (docs/consistency.md, phase 19: open); this seed is the one whose heading suffers
-    most there (0.013/0.037/0.095/0.175 deg at 0/1/3/6x over 180 s)."""
+    (3/4.5/1.5 arcmin against 1.5): the unit keeps its grade and its sigma covers the error. This
+    seed is the one whose heading suffers most from flexure (0.013/0.037/0.095/0.175 deg at
+    0/1/3/6x over 180 s; 6x: the next test)."""
     from independent_case import replay_in_process, scored_frames
 
     rec = record(tmp_path / "flex", 2, "adis16465", DURATION_S, flexure_scale=3.0)
@@ -112,3 +112,32 @@ def test_a_hull_flexing_three_times_the_configured_level_is_covered(tmp_path):
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
     assert np.all(np.median(sig, axis=0) < 0.1)         # covered by the ADIS16465's own sigma
+
+
+def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp_path):
+    """At 6x the configured flexure (6/9/3 arcmin against 1.5) the filter booked the bending on the
+    mounting and reported 0.055 deg of heading sigma 0.18 deg off: 34 % of the heading inside
+    3 sigma, ALIGNED on and off (docs/consistency.md, phase 19). The flexure states' own spread
+    gives the hull away (phase 20): the unit learns its level, says so and restarts the filter on
+    it, and its sigma covers the error. Without the learning (``adaptive_flexure = false``) the
+    same recording fails as before."""
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "flex6", 2, "adis16465", 180.0, flexure_scale=6.0)
+    frames, fw = replay_in_process(rec)
+    events = [e for _, e in fw.drain_events()]
+    assert any(e.startswith("the hull flexes more than flexure_sigma_arcmin") for e in events), events
+    fx, fy, fz = fw.ta.flex_level.sigma_factor()
+    assert fx > 2.0 and fy > 3.0 and fz < 2.0       # the hull's x and y, not its 2x z
+    assert fw.grade_id.grade == "adis16465"
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+    assert np.all(np.median(sig, axis=0) < 0.2)        # honest, not a blanket
+    assert "flexure_level" in fw.ta.calibration()      # the next start begins at the hull's level
+
+    rec.config.write_text(rec.config.read_text() + "adaptive_flexure = false\n")
+    frames, fw = replay_in_process(rec)
+    assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]
+    err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
+    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.5

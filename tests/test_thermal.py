@@ -91,7 +91,13 @@ def test_default_follows_the_measured_temperature_and_stays_honest():
 @pytest.mark.interpreted_only
 def test_ignoring_the_temperature_is_over_confident(monkeypatch):
     monkeypatch.setattr(thermal.TemperatureTrack, "observe", lambda self, temp_c: None)
-    [res] = run_consistency_job(CASE)
-    heading = res.axes[2]
-    assert res.valid_frac > 0.99
-    assert heading.inside_3sigma < 0.5 and heading.longest_bad_s > 30.0
+    name, grade, seed, dur, conv, _, model = CASE
+    default, fixed = run_consistency_job((name, grade, seed, dur, conv,
+                                          ("default", "fixed-flexure"), model))
+    # alone (the hull's flexure level fixed at the configured one), the drift goes into heading
+    # at a sigma that stays small
+    assert fixed.valid_frac > 0.99
+    assert fixed.axes[2].inside_3sigma < 0.5 and fixed.axes[2].longest_bad_s > 30.0
+    # the learned flexure level (phase 20) sees part of the unmodelled drift in the heading's
+    # flexure state and widens the sigma, but not enough: the temperature model is still needed
+    assert default.axes[2].inside_3sigma < 0.99 and default.axes[2].longest_bad_s > 1.0
