@@ -64,6 +64,7 @@ def test_a_vibrating_hull_keeps_the_units_grade_and_its_sigma(tmp_path):
                  vibration=((10.0, 5e-3, 0.005), (25.0, 3e-3, 0.002)))
     frames, fw = replay_in_process(rec)
     assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
+    assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]      # vibration is not hull flexure
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
@@ -84,7 +85,9 @@ def test_the_masters_own_error_is_in_the_stern_sigma(tmp_path, monkeypatch):
 
     rec = record(tmp_path / "m", 3, "adis16465", DURATION_S, master_error_deg=(0.0, 0.0, 0.2),
                  master_sigma_deg=(0.03, 0.1))
-    frames, _ = replay_in_process(rec)
+    frames, fw = replay_in_process(rec)
+    # the master's constant error is not a hull bending: the flexure level stays configured
+    assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
@@ -112,6 +115,24 @@ def test_a_hull_flexing_three_times_the_configured_level_is_covered(tmp_path):
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
     assert np.all(np.median(sig, axis=0) < 0.1)         # covered by the ADIS16465's own sigma
+
+
+def test_the_real_recordings_gyro_biases_are_not_taken_for_a_flexing_hull(tmp_path):
+    """The car recording's shape and its gyro turn-on biases (~200 deg/h, 40 times the
+    ADIS16465's prior) at the configured hull: the heading's flexure state sees the bias before
+    the filter has it, and a flexure level that read that as bending would restart the alignment
+    and widen the sigma for nothing. It stays at the configured level, and the sigma covers."""
+    from independent_case import replay_in_process, scored_frames
+
+    imu = dataclasses.replace(ImuNoise.adis16465(), gyro_bias_sigma=np.radians(200.0 / 3600.0))
+    rec = record(tmp_path / "gb", 1, "adis16465", DURATION_S, imu=imu, imu_hz=100.0,
+                 master_hz=10.0, increments=True)
+    frames, fw = replay_in_process(rec)
+    assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]
+    assert not any("flexes" in e for _, e in fw.drain_events())
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
 
 
 def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp_path):
