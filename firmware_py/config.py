@@ -140,8 +140,9 @@ class AlignmentSection:
     delay_sigma_s: float = 0.02
     flexure_sigma_arcmin: float = 1.5             # dynamic hull flexure, per axis
     flexure_tau_s: float = 8.0                    # its correlation time
-    # learn a hull that flexes more than flexure_sigma_arcmin from the attitude channels (the
-    # configured level is the floor; docs/consistency.md, phase 20). false: the configured level
+    # learn a hull that flexes more than flexure_sigma_arcmin from the flexure states' own
+    # spread (the configured level is the floor; docs/consistency.md, phase 20). false: the
+    # configured level
     adaptive_flexure: bool = True
     # honest sigma and integrity (issue 13, docs/consistency.md): windowed-NIS sigma inflation,
     # consider terms for what no motion observes, per-channel integrity on the wire (v1.1),
