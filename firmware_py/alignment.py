@@ -100,6 +100,11 @@ def _fin3(v) -> bool:
     return bool((a - a == 0.0) and (b - b == 0.0) and (c - c == 0.0))
 
 
+# a restart on a learned flexure level starts the learned mounting with this many of the level's
+# sigmas (the largest axis) as its prior: how far the bending can have pushed it
+MOUNT_REACH = 3.0
+
+
 class TransferAlignment:
     """Closed-loop transfer alignment; see the module docstring for the data flow."""
 
@@ -146,6 +151,9 @@ class TransferAlignment:
         self.offered = False          # the last on_master set passed rule (1) of _due
         self.reanchors = 0            # restarts from a learned mounting (firmware_py/reanchor.py)
         self.reanchor_reason = ""     # why the last one (the mounting, or the hull's flexure level)
+        # the mounting's prior of the running filter: the configured one, or after a restart on a
+        # learned flexure level the reach of that level (TransferAlignment._step)
+        self._mount_sigma = cfg.mounting_sigma
         # the master's own attitude error (roll/pitch, heading variance, rad^2) as its newest set
         # states it: a consider term of the reported sigma (consistency.master_error_variance)
         self.master_att_var: tuple[float, float] = (0.0, 0.0)
@@ -216,13 +224,16 @@ class TransferAlignment:
         corrections (biases, mounting) into the solution before the check trips.
         """
         self._fault(why)
+        self._mount_sigma = self.cfg.mounting_sigma
         self._start_again(m, self._init_errors)
 
-    def _reanchor(self, m: MasterMeasurement, why: str) -> None:
+    def _reanchor(self, m: MasterMeasurement, why: str, mount_sigma: float | None = None) -> None:
         """Start the filter again from the learned mounting, the other parameters back to their
-        start values (firmware_py/reanchor.py says why; ``why``: the loop's event says it)."""
+        start values (firmware_py/reanchor.py says why; ``why``: the loop's event says it);
+        ``mount_sigma``: the learned mounting's prior for the new run (None: the configured one)."""
         self.reanchors += 1
         self.reanchor_reason = why
+        self._mount_sigma = mount_sigma if mount_sigma is not None else self.cfg.mounting_sigma
         self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms))
 
     def _start_again(self, m: MasterMeasurement, errors: SensorErrors) -> None:
@@ -244,7 +255,7 @@ class TransferAlignment:
         nav = self.nav
         assert nav is not None          # the filter starts on a started strapdown
         c_ns = q2dcm(nav.q)
-        p_mu = np.eye(3) * cfg.mounting_sigma ** 2
+        p_mu = np.eye(3) * self._mount_sigma ** 2
         p_th = np.diag([cfg.flexure_sigma ** 2 * k for k in self.flex_level.scale])
         p_phi = P[L.phi, L.phi] + c_ns @ p_mu @ c_ns.T
         if L.flex is not None:
@@ -255,6 +266,7 @@ class TransferAlignment:
             P[L.flex, L.phi] = (c_ns @ p_th).T
         P[L.phi, L.phi] = p_phi
         if L.mount is not None:
+            P[L.mount, L.mount] = p_mu
             P[L.phi, L.mount] = c_ns @ p_mu
             P[L.mount, L.phi] = (c_ns @ p_mu).T
         # mu and theta are both taken out of phi's variance only through the correlation; add a
@@ -569,9 +581,17 @@ class TransferAlignment:
             self._feedback(x, t_eval)
             if (self._flex_moved and self.reanchors < MAX_RESTARTS
                     and self.flex_level.restart_due(self._flex_start_scale)):
-                fx, fy, fz = (60.0 * math.degrees(cfg.flexure_sigma) * k for k in self.flex_level.sigma_factor())
+                sf = self.flex_level.sigma_factor()
+                fx, fy, fz = (60.0 * math.degrees(cfg.flexure_sigma) * k for k in sf)
+                # the learned mounting is off by what the bending pushed into it: a few of the
+                # learned level's sigmas, not the configured installation's uncertainty (a fresh
+                # 1 deg prior lets the bending drag the heading while the filter converges again:
+                # at 6x the configured hull, heading RMS -20 %; docs/consistency.md, phase 20)
+                reach = min(cfg.mounting_sigma, MOUNT_REACH * cfg.flexure_sigma * max(sf))
+                p_mount = float(self.kf.P.diagonal()[L.mount].max()) if L.mount is not None else 0.0
                 self._reanchor(m, f"the hull flexes more than flexure_sigma_arcmin (learned "
-                                  f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)")
+                                  f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)",
+                               min(cfg.mounting_sigma, math.sqrt(reach * reach + p_mount)))
             elif (L.mount is not None and self.reanchors < MAX_RESTARTS
                     and self.anchor.restart_due(self.errors.q_ms, t_eval,
                                                 math.sqrt(float(self.kf.P.diagonal()[L.mount].max())))):

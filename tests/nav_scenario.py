@@ -41,6 +41,11 @@ class Scenario:
     flex_static: tuple = (0.0, 0.0, 0.0)       # rad, static hull bend (rotation vector)
     flex_sigma: tuple = (0.0, 0.0, 0.0)        # rad, dynamic part: 2nd-order Markov per axis
     flex_tau: tuple = (8.0, 8.0, 12.0)         # s (beta = 2.146 / tau)
+    # rad, wave-driven bending: amplitude of a sinusoid per axis at the encounter period of the
+    # motion that drives it (x: sagging/hogging with the pitch, y: torsion with the roll, z: with
+    # the yaw), ``flex_wave_lag_deg`` behind it; not the Markov process the filter models
+    flex_wave: tuple = (0.0, 0.0, 0.0)
+    flex_wave_lag_deg: float = 90.0
     delay_s: float = 0.0                       # master values describe tov - delay_s
     latency_s: float = 0.02                    # master set arrives this long after its tov
     imu: ImuNoise = field(default_factory=ImuNoise.adis16470)
@@ -73,7 +78,8 @@ class Truth:
         self.roll, self.pitch, self.yaw, self.heave = sc.motion()
         self.c_mount = att.euler_to_dcm(*sc.mounting)
         self.r = np.array(sc.lever, dtype=float)
-        self._flex = self._flex_path(sc) if any(sc.flex_sigma) or any(sc.flex_static) else None
+        self._flex = (self._flex_path(sc) if any(sc.flex_sigma) or any(sc.flex_static)
+                      or any(sc.flex_wave) else None)
 
     @staticmethod
     def _flex_path(sc):
@@ -95,6 +101,11 @@ class Truth:
             for i in range(len(t)):
                 th[i, k] = x[0]
                 x = phi @ x + chol @ rng.normal(size=2)
+        for k, (period, phase) in enumerate(((sc.pitch_period, 1.1), (sc.roll_period, 0.3),
+                                             (sc.yaw_period, 0.0))):
+            if sc.flex_wave[k]:
+                th[:, k] += sc.flex_wave[k] * np.sin(2 * math.pi / period * t + phase
+                                                   - math.radians(sc.flex_wave_lag_deg))
         return CubicSpline(t, th + np.array(sc.flex_static), axis=0)
 
     def c_nm(self, t):

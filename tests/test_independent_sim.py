@@ -135,6 +135,23 @@ def test_the_real_recordings_gyro_biases_are_not_taken_for_a_flexing_hull(tmp_pa
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
 
 
+def test_wave_driven_bending_the_gyros_see_is_not_taken_for_a_flexing_hull(tmp_path):
+    """Bending at the wave encounter period (6/9/3 arcmin about x/y/z, a quarter period behind
+    the pitch/roll/yaw that drive it; not the Markov process the filter models, RMS 3-4x the
+    configured level about x and y). The stern gyros sense it, so the flexure states need not hold
+    it: the flexure level stays configured, no restart, and the sigma covers the error. (At
+    9/13.5/4.5 arcmin the heading's spread passes the rise threshold and the restart's
+    re-convergence under such bending is not honest: docs/consistency.md phase 20, open.)"""
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "wave", 1, "adis16465", DURATION_S, flexure_wave_arcmin=(6.0, 9.0, 3.0))
+    frames, fw = replay_in_process(rec)
+    assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0] and fw.ta.reanchors == 0
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+
+
 def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp_path):
     """At 6x the configured flexure (6/9/3 arcmin against 1.5) the filter booked the bending on the
     mounting and reported 0.055 deg of heading sigma 0.18 deg off: 34 % of the heading inside
@@ -151,6 +168,9 @@ def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp
     fx, fy, fz = fw.ta.flex_level.sigma_factor()
     assert fx > 2.0 and fy > 3.0 and fz < 2.0       # the hull's x and y, not its 2x z
     assert fw.grade_id.grade == "adis16465"
+    # the restarted run's mounting prior is what the bending can have pushed into it (3 of the
+    # learned level's sigmas), not the installation's 1 deg
+    assert fw.ta._mount_sigma < 0.5 * fw.ta.cfg.mounting_sigma
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
