@@ -121,6 +121,8 @@ def main(argv=None) -> int:
         print(f"segment {k}: sim {t_sim:.0f} s, firmware+codec {time.time() - t0 - t_sim:.0f} s; "
               f"P checks {chk.checks} (failures {chk.failures}); resets {fw.stats.resets}; "
               f"internal errors {fw.stats.internal_errors}; mode {fw.mode.name}; "
+              f"restarts from a learned mounting {fw.ta.reanchors if fw.ta else 0}; "
+              f"flexure level {fw.ta.flex_level.sigma_factor() if fw.ta else None}; "
               f"last hour rms {hours[-1]['rms_deg']} max {hours[-1]['max_deg']}", flush=True)
         del run
     result = {
@@ -130,6 +132,9 @@ def main(argv=None) -> int:
         "max_relative_asymmetry": chk.max_asym, "min_P_diagonal": chk.min_diag,
         "nan_outputs": nan_outputs, "resets": fw.stats.resets, "internal_errors": fw.stats.internal_errors,
         "realignments": fw.stats.realignments, "coasting_entries": fw.stats.coasting_entries,
+        # a configured hull must never move the learned flexure level (firmware_py/flexure_level.py)
+        "reanchors": fw.ta.reanchors if fw.ta else 0,
+        "flexure_level": list(fw.ta.flex_level.sigma_factor()) if fw.ta else None,
         "frame_errors": {r.name: v for r, v in fw.stats.frame_errors.items() if v},
         "outputs": fw.stats.outputs, "final_mode": fw.mode.name,
         "worst_hour_rms_deg": np.max([h["rms_deg"] for h in hours], axis=0).tolist(),
