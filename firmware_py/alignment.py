@@ -278,7 +278,6 @@ class TransferAlignment:
         cfg = self.cfg
         P0 = self._initial_P()
         self._flex_start_scale = tuple(self.flex_level.scale)   # the level this run starts at
-        self._flex_moved = False
         self._p0_start = (np.diag(P0).copy(), self._t_filter)     # the observability's reference
         x0 = np.zeros(self.layout.n)
         if cfg.filter == "robust":
@@ -564,7 +563,6 @@ class TransferAlignment:
             fl = self.flex_level
             if fl.observe(self.kf.x[fx].tolist(), self.kf.P.diagonal()[fx].tolist(), dt):
                 self.model.set_flexure_scale(fl.scale)
-                self._flex_moved = True
 
         # ---- health, then feedback
         x, P = self.kf.x, self.kf.P
@@ -579,7 +577,7 @@ class TransferAlignment:
         else:
             self.healthy = True
             self._feedback(x, t_eval)
-            if (self._flex_moved and self.reanchors < MAX_RESTARTS
+            if (self._adapt_flex and self.reanchors < MAX_RESTARTS
                     and self.flex_level.restart_due(self._flex_start_scale)):
                 sf = self.flex_level.sigma_factor()
                 fx, fy, fz = (60.0 * math.degrees(cfg.flexure_sigma) * k for k in sf)
@@ -587,7 +585,7 @@ class TransferAlignment:
                 # learned level's sigmas, not the configured installation's uncertainty (a fresh
                 # 1 deg prior lets the bending drag the heading while the filter converges again:
                 # at 6x the configured hull, heading RMS -20 %; docs/consistency.md, phase 20)
-                reach = min(cfg.mounting_sigma, MOUNT_REACH * cfg.flexure_sigma * max(sf))
+                reach = MOUNT_REACH * cfg.flexure_sigma * max(sf)
                 p_mount = float(self.kf.P.diagonal()[L.mount].max()) if L.mount is not None else 0.0
                 self._reanchor(m, f"the hull flexes more than flexure_sigma_arcmin (learned "
                                   f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)",

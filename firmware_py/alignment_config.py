@@ -68,8 +68,8 @@ class AlignmentConfig:
     delay_sigma: float = 0.02              # s
     flexure_sigma: float = radians(1.5 / 60.0)  # rad, per axis (dynamic part)
     flexure_beta: float = 2.146 / 8.0      # rad/s (correlation time ~8 s)
-    # robust filter: the flexure level learned from the attitude channels, flexure_sigma the
-    # floor (firmware_py/flexure_level.py); False: flexure_sigma as configured, always
+    # robust filter: the flexure level learned from the flexure states' own spread,
+    # flexure_sigma the floor (firmware_py/flexure_level.py); False: flexure_sigma as configured
     adaptive_flexure: bool = True
     init_vel_sigma: float = 0.1            # m/s, beyond the lever-arm uncertainty
     bias_model_tau_s: float = 3600.0       # filter's Markov tau for eps/nabla (>= the IMU's)

@@ -147,7 +147,7 @@ class AttitudeIntegrity:
     def on_update(self, result) -> None:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.nis.update((result.nis_vel, result.nis_att))
-        self._flex_mismatch = getattr(result, "flexure_mismatch", 1.0)
+        self._flex_mismatch = result.flexure_mismatch
         self._epoch += 1
 
     def _step_record(self) -> "_StepRecord":

@@ -11,6 +11,8 @@ D = math.radians
 
 
 class _Step:
+    flexure_mismatch = 1.0          # the hull as modelled
+
     def __init__(self, nis):
         self.nis_vel = self.nis_att = nis
 
