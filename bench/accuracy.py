@@ -481,6 +481,8 @@ CONFIGS: dict[str, dict] = {DEFAULT: {}, **{f"preset:{p}": {"imu_grade": p} for 
                             "wide": {"imu_grade": "wide"},          # the grade-free prior
                             # the flexure level as configured, never learned (phase 20)
                             "fixed-flexure": {"adaptive_flexure": False},
+                            # no estimate-increment check on the mounting (phase 21)
+                            "no-increment-check": {"increment_check": False},
                             # the configuration before issue 13 (v1.0 rules, ADIS16470 preset)
                             "v1.0": {"imu_grade": "adis16470", "integrity_monitor": False}}
 AXES = ("roll", "pitch", "heading")

@@ -93,7 +93,8 @@ def budget_job(args: tuple) -> BudgetRun | None:
     rotv = np.array([x.rotation_var for x in b])
     infl = np.array([x.inflation for x in b])
     reported = reported[use]
-    without_rot = np.array([honest_sigma(x.filter_sigma, x.inflation, x.tilt_var, 0.0, x.bias_tail_var, x.master_var)
+    without_rot = np.array([honest_sigma(x.filter_sigma, x.inflation, x.tilt_var, 0.0, x.bias_tail_var, x.master_var,
+                                         x.widen)
                             for x in b])
     e = err[use]
     rot = case_rotation_error(run.gyro_errors.matrix)

@@ -79,10 +79,11 @@ from . import measurements as meas
 from . import observability as obs
 from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # noqa: F401 (re-exported)
                                AlignmentConfig)
-from .alignment_types import Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
+from .alignment_types import NO_WIDENING, Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
 from .consistency import master_error_variance
 from .error_model import ErrorModel, ModelParams, StateLayout
 from .flexure_level import FlexureLevel
+from .increment_check import IncrementCheck
 from .imu_model import IMU_GRADES, IMU_PRESETS, WARMUP_TAU_S, ImuNoise  # noqa: F401 (re-exported)
 from .quat import euler2q, euler_jacobian, q2dcm, q2euler, qmul, qnormalize, qrot, qrot_t, rv2q
 from .reanchor import MAX_RESTARTS, MountingAnchor
@@ -164,6 +165,9 @@ class TransferAlignment:
         self.flex_level = FlexureLevel(cfg.flexure_sigma)
         self._adapt_flex = (cfg.adaptive_flexure and cfg.filter == "robust"
                             and self.layout.flex is not None)
+        # the mounting's estimate-increment check (firmware_py/increment_check.py): per filter run
+        self.increments = (IncrementCheck() if cfg.increment_check and cfg.filter == "robust"
+                           and self.layout.mount is not None else None)
         self._tempco2 = (imu.gyro_bias_tempco ** 2, imu.accel_bias_tempco ** 2)
         ix = np.arange(self.layout.n)
         self._bias_diag = (ix[self.layout.eps], ix[self.layout.nabla])
@@ -278,6 +282,8 @@ class TransferAlignment:
         cfg = self.cfg
         P0 = self._initial_P()
         self._flex_start_scale = tuple(self.flex_level.scale)   # the level this run starts at
+        if self.increments is not None:
+            self.increments.reset()
         self._p0_start = (np.diag(P0).copy(), self._t_filter)     # the observability's reference
         x0 = np.zeros(self.layout.n)
         if cfg.filter == "robust":
@@ -557,7 +563,14 @@ class TransferAlignment:
             rv = 1e8
         R = np.diag([rv, rv, rv, sa * sa, sa * sa, sh * sh])
 
+        inc = self.increments
+        if inc is not None:
+            mu = L.mount
+            x_mu = self.kf.x[mu].copy()
+            p_mu = self.kf.P.diagonal()[mu].tolist()
         info = self.kf.update(z, H, R)
+        if inc is not None:
+            inc.observe((self.kf.x[mu] - x_mu).tolist(), p_mu, self.kf.P.diagonal()[mu].tolist(), dt)
         if self._adapt_flex:
             fx = L.flex
             fl = self.flex_level
@@ -598,7 +611,8 @@ class TransferAlignment:
         res = UpdateResult(t_eval, tuple(info.innovation.tolist()), float(info.nis[0]),
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),
                            tuple(info.r_ratio.tolist()), ok,
-                           self.flex_level.mismatch(self._flex_start_scale) if self._adapt_flex else 1.0)
+                           self.flex_level.mismatch(self._flex_start_scale) if self._adapt_flex else 1.0,
+                           inc.factor_rph if inc is not None else NO_WIDENING)
         self._last_update = res
         return res
 

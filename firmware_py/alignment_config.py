@@ -71,6 +71,9 @@ class AlignmentConfig:
     # robust filter: the flexure level learned from the flexure states' own spread,
     # flexure_sigma the floor (firmware_py/flexure_level.py); False: flexure_sigma as configured
     adaptive_flexure: bool = True
+    # robust filter: widen the reported sigma of a channel whose mounting estimate moves further
+    # than its own variance allows (firmware_py/increment_check.py); False: no such check
+    increment_check: bool = True
     init_vel_sigma: float = 0.1            # m/s, beyond the lever-arm uncertainty
     bias_model_tau_s: float = 3600.0       # filter's Markov tau for eps/nabla (>= the IMU's)
     sage_husa_b: float = 0.98              # fading factor b (paper and robust)
@@ -151,4 +154,5 @@ class AlignmentConfig:
                    # 2nd-order Markov: beta = 2.146 / correlation time
                    flexure_beta=2.146 / a.flexure_tau_s,
                    adaptive_flexure=a.adaptive_flexure,
+                   increment_check=a.increment_check,
                    max_master_age_s=thresholds.max_master_age_s)

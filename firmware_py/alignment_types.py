@@ -19,6 +19,9 @@ class MasterMeasurement:
     heading_sigma: float | None = None
 
 
+NO_WIDENING = (1.0, 1.0, 1.0)      # per-channel sigma factors that change nothing
+
+
 @dataclass(slots=True)
 class UpdateResult:
     t_us: int                   # comparison instant (tov - delay estimate)
@@ -32,6 +35,9 @@ class UpdateResult:
     # the flexure states' spread over the level this filter run started with, the largest axis
     # (firmware_py/flexure_level.py; 1: as modelled)
     flexure_mismatch: float = 1.0
+    # the mounting's estimate-increment check, (roll, pitch, heading) sigma factors
+    # (firmware_py/increment_check.py; 1: the estimate moves as its variance allows)
+    increment_factor: tuple = NO_WIDENING
 
     @property
     def accepted(self) -> bool:

@@ -144,6 +144,10 @@ class AlignmentSection:
     # spread (the configured level is the floor; docs/consistency.md, phase 20). false: the
     # configured level
     adaptive_flexure: bool = True
+    # widen the sigma of a channel whose mounting estimate moves further than its own variance
+    # allows: the filter is being dragged by an error it does not model (docs/consistency.md,
+    # phase 21). false: no such check
+    increment_check: bool = True
     # honest sigma and integrity (issue 13, docs/consistency.md): windowed-NIS sigma inflation,
     # consider terms for what no motion observes, per-channel integrity on the wire (v1.1),
     # ALIGNED only while consistent. false: the v1.0 rules (filter sigma as is)

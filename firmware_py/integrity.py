@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from . import consistency
+from .alignment_types import NO_WIDENING
 from .flexure_level import RISE_RATIO as FLEX_MISMATCH_BOUND
 from .frames import Integrity
 
@@ -77,6 +78,7 @@ class _StepRecord:
     inconsistent: bool          # the window full and not consistent
     inflation: float
     verdicts: int               # consistent * 2 + inconsistent: the window's part of assess's state slot
+    widen: tuple | None         # per-channel factors of the increment check (None: all 1)
     consider_kf: int | None = None
     tilt_var: float = 0.0
     rotation_var: float = 0.0
@@ -94,10 +96,11 @@ class SigmaBudget:
     inflation: float            # the windowed-NIS multiplier, >= 1
     bias_tail_var: tuple = (0.0, 0.0, 0.0)  # turn-on biases beyond the prior, rad^2 per axis
     master_var: tuple = (0.0, 0.0)      # the master's own error, roll/pitch and heading, rad^2
+    widen: tuple = NO_WIDENING  # (roll, pitch, heading) increment-check factors, where above inflation
 
     def reported(self) -> tuple[float, float, float]:
         return consistency.honest_sigma(self.filter_sigma, self.inflation, self.tilt_var, self.rotation_var,
-                                        self.bias_tail_var, self.master_var)
+                                        self.bias_tail_var, self.master_var, self.widen)
 
 
 def channel_state(sigma_rad: float, limit_deg: float, invalid_deg: float, inconsistent: bool) -> Channel:
@@ -128,6 +131,9 @@ class AttitudeIntegrity:
         # the newest step's flexure mismatch (UpdateResult.flexure_mismatch): beyond its bound the
         # hull bends more than the running filter models, which its NIS cannot show
         self._flex_mismatch = 1.0
+        # the newest step's increment-check factors (UpdateResult.increment_factor): the mounting
+        # estimate moved further than its variance allows, on those channels
+        self._increment = NO_WIDENING
         # assess returns one of a few IntegrityStates (3 x 3 channel states, tight, two window
         # verdicts): each built once, at its first use, then shared (frozen; building one costs
         # more than the rest of assess, once per IMU sample)
@@ -141,6 +147,7 @@ class AttitudeIntegrity:
         self.nis.reset()
         self._epoch += 1
         self._flex_mismatch = 1.0
+        self._increment = NO_WIDENING
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 3))
 
@@ -148,6 +155,7 @@ class AttitudeIntegrity:
         """One filter step (:class:`firmware_py.alignment_types.UpdateResult`)."""
         self.nis.update((result.nis_vel, result.nis_att))
         self._flex_mismatch = result.flexure_mismatch
+        self._increment = result.increment_factor
         self._epoch += 1
 
     def _step_record(self) -> "_StepRecord":
@@ -165,8 +173,18 @@ class AttitudeIntegrity:
                 # factor the relative motion exceeds the model (docs/consistency.md, phase 20)
                 consistent, inconsistent, too_large = False, True, True
                 inflation = max(inflation, min(math.sqrt(fm / FLEX_MISMATCH_BOUND), mon.cfg.max_inflation))
+            widen = None
+            inc = self._increment
+            if inc is not NO_WIDENING and max(inc) > 1.0:
+                # the mounting estimate is being dragged further than its variance allows: the
+                # sigma of the channels it moves is widened by what it moved beyond its variance
+                # (docs/consistency.md, phase 21). Only the sigma: the thresholds on it decide
+                # ALIGNED and DEGRADED (as a verdict it took ALIGNED from 40 % to 12 % of a
+                # ship-flexure run, 2x the configured hull, that was 100 % inside 3 sigma)
+                cap = mon.cfg.max_inflation
+                widen = (min(inc[0], cap), min(inc[1], cap), min(inc[2], cap))
             rec = self._record = _StepRecord(self._epoch, consistent, too_large, inconsistent,
-                                             inflation, consistent * 2 + inconsistent)
+                                             inflation, consistent * 2 + inconsistent, widen)
         return rec
 
     def sigma(self, ta, t_us: int | None = None) -> tuple[float, float, float]:
@@ -177,7 +195,7 @@ class AttitudeIntegrity:
             return sig
         rec = self._considered(ta)
         return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var, rec.bias_tail_var,
-                                        ta.master_att_var)
+                                        ta.master_att_var, rec.widen)
 
     def budget(self, ta, t_us: int | None = None) -> SigmaBudget:
         """What :meth:`sigma` is made of now (a diagnostic: bench/sigma_budget.py; not per output)."""
@@ -186,7 +204,7 @@ class AttitudeIntegrity:
             return SigmaBudget(sig, 0.0, 0.0, 1.0)
         rec = self._considered(ta)
         return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var,
-                           ta.master_att_var)
+                           ta.master_att_var, rec.widen if rec.widen is not None else NO_WIDENING)
 
     def _considered(self, ta) -> "_StepRecord":
         """This epoch's record with the consider terms of the engine ``ta`` filled in."""

@@ -158,7 +158,8 @@ def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp
     3 sigma, ALIGNED on and off (docs/consistency.md, phase 19). The flexure states' own spread
     gives the hull away (phase 20): the unit learns its level, says so and restarts the filter on
     it, and its sigma covers the error. Without the learning (``adaptive_flexure = false``) the
-    same recording fails as before."""
+    mounting's estimate-increment check still sees the filter dragged and widens the heading
+    sigma (phase 21); without either the same recording fails as before."""
     from independent_case import replay_in_process, scored_frames
 
     rec = record(tmp_path / "flex6", 2, "adis16465", 180.0, flexure_scale=6.0)
@@ -177,8 +178,61 @@ def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp
     assert np.all(np.median(sig, axis=0) < 0.2)        # honest, not a blanket
     assert "flexure_level" in fw.ta.calibration()      # the next start begins at the hull's level
 
-    rec.config.write_text(rec.config.read_text() + "adaptive_flexure = false\n")
+    config = rec.config.read_text()
+    rec.config.write_text(config + "adaptive_flexure = false\n")
     frames, fw = replay_in_process(rec)
     assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]
+    err1, sig1, _ = scored_frames(rec, frames, CONVERGE_S)
+    assert np.mean(np.abs(err1[:, 2]) <= 3.0 * sig1[:, 2]) > 0.9      # 94.9 %
+
+    rec.config.write_text(config + "adaptive_flexure = false\nincrement_check = false\n")
+    frames, fw = replay_in_process(rec)
     err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
-    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.5
+    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.5      # 33.8 %
+    np.testing.assert_array_equal(err0, err1)       # the check changes the sigma, not the attitude
+    assert np.median(sig1[:, 2]) > 1.2 * np.median(sig0[:, 2])
+
+
+def test_strong_wave_bending_drags_the_mounting_and_the_heading_sigma_says_so(tmp_path):
+    """Wave-driven bending of 9/13.5/4.5 arcmin a quarter period behind the motion: the level is
+    learned (rightly: its RMS is 2x the configured one) and the restarted filter re-converges
+    under the bending, the heading dragged 1-1.7 deg off at sigma 0.12-0.25 deg (77 % inside
+    3 sigma, docs/consistency.md phase 20). The mounting's heading estimate moves many times
+    further than its variance allows meanwhile: the increment check widens the heading sigma
+    (phase 21). Not yet 99 %: open, measured here so a change shows."""
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "wave9", 1, "adis16465", 180.0, flexure_wave_arcmin=(9.0, 13.5, 4.5))
+    frames, fw = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    assert inside[2] > 0.9 and np.all(inside[:2] >= 0.99)       # heading 94.4 %
+
+    rec.config.write_text(rec.config.read_text() + "increment_check = false\n")
+    frames, fw = replay_in_process(rec)
+    err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
+    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.85     # 78 %
+
+
+@pytest.mark.parametrize("case", ["calm", "harbour"])
+def test_the_increment_check_is_quiet_on_a_hull_the_model_describes(tmp_path, monkeypatch, case):
+    """At the configured hull the mounting moves as its variance allows: after the first
+    seconds of a start the check never widens, on ADIS16465 and consumer parts alike."""
+    from firmware_py.integrity import AttitudeIntegrity
+    from independent_case import replay_in_process
+
+    seen = []
+    on_update = AttitudeIntegrity.on_update
+
+    def spy(self, result):
+        seen.append((result.t_us, result.increment_factor))
+        on_update(self, result)
+    monkeypatch.setattr(AttitudeIntegrity, "on_update", spy)
+    kw = {} if case == "calm" else dict(roll_deg=0.5, pitch_deg=0.2, yaw_deg=0.1, heave_m=0.05, speed=0.0)
+    for grade in ("adis16465", "consumer"):
+        seen.clear()
+        rec = record(tmp_path / f"{case}-{grade}", 3, grade, 120.0, **kw)
+        replay_in_process(rec)
+        t0 = seen[0][0]
+        late = [f for t, f in seen if t - t0 > 20e6]
+        assert late and all(max(f) == 1.0 for f in late), (grade, max(max(f) for f in late))
