@@ -94,7 +94,7 @@ def budget_job(args: tuple) -> BudgetRun | None:
     infl = np.array([x.inflation for x in b])
     reported = reported[use]
     without_rot = np.array([honest_sigma(x.filter_sigma, x.inflation, x.tilt_var, 0.0, x.bias_tail_var, x.master_var,
-                                         x.widen)
+                                         x.widen, x.drag_var)
                             for x in b])
     e = err[use]
     rot = case_rotation_error(run.gyro_errors.matrix)

@@ -79,7 +79,7 @@ from . import measurements as meas
 from . import observability as obs
 from .alignment_config import (DELAY_MAX_S, LEVER_ARM_MAX_M, RATE_SOURCES,  # noqa: F401 (re-exported)
                                AlignmentConfig)
-from .alignment_types import NO_WIDENING, Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
+from .alignment_types import NO_DRAG, NO_WIDENING, Estimates, MasterMeasurement, Solution, UpdateResult  # noqa: F401
 from .consistency import master_error_variance
 from .error_model import ErrorModel, ModelParams, StateLayout
 from .flexure_level import FlexureLevel
@@ -612,7 +612,8 @@ class TransferAlignment:
                            float(info.nis[1]), bool(info.accepted[0]), bool(info.accepted[1]),
                            tuple(info.r_ratio.tolist()), ok,
                            self.flex_level.mismatch(self._flex_start_scale) if self._adapt_flex else 1.0,
-                           inc.factor_rph if inc is not None else NO_WIDENING)
+                           inc.factor_rph if inc is not None else NO_WIDENING,
+                           inc.drag_var_rph if inc is not None else NO_DRAG)
         self._last_update = res
         return res
 

@@ -20,6 +20,7 @@ class MasterMeasurement:
 
 
 NO_WIDENING = (1.0, 1.0, 1.0)      # per-channel sigma factors that change nothing
+NO_DRAG = (0.0, 0.0, 0.0)          # per-channel added variances that change nothing
 
 
 @dataclass(slots=True)
@@ -38,6 +39,9 @@ class UpdateResult:
     # the mounting's estimate-increment check, (roll, pitch, heading) sigma factors
     # (firmware_py/increment_check.py; 1: the estimate moves as its variance allows)
     increment_factor: tuple = NO_WIDENING
+    # and the variance it adds, (roll, pitch, heading) rad^2: how far the mounting was dragged
+    # beyond its variance over the last windows
+    drag_var: tuple = NO_DRAG
 
     @property
     def accepted(self) -> bool:

@@ -171,22 +171,28 @@ def case_rotation_variance(element_sigma_rad: float) -> float:
 
 def honest_sigma(sigma: tuple, inflation: float, tilt_consider_var: float,
                  rotation_var: float = 0.0, bias_tail_var: tuple = (0.0, 0.0, 0.0),
-                 master_var: tuple = (0.0, 0.0), widen: tuple | None = None) -> tuple:
+                 master_var: tuple = (0.0, 0.0), widen: tuple | None = None,
+                 drag_var: tuple | None = None) -> tuple:
     """(roll, pitch, heading) 1-sigma as reported: filter sigma plus the consider terms (tilt on
     roll and pitch; ``rotation_var``, the triads' rotation against the case, on every axis: no
     motion observes it; ``bias_tail_var``, per axis, :func:`consider_bias_tail_variance`;
     ``master_var``, the master's own attitude error, :func:`master_error_variance`), all scaled
     by the NIS inflation, or per channel by ``widen`` (roll, pitch, heading) where that is
-    larger (firmware_py/increment_check.py: two views of one model error, not two errors)."""
+    larger (firmware_py/increment_check.py: two views of one model error, not two errors);
+    ``drag_var`` (roll, pitch, heading, rad^2) added after the scaling: how far the mounting was
+    dragged beyond its variance (an error of its own size, not a multiple of the filter's)."""
     r, p, h = sigma
     br, bp, bh = bias_tail_var
     mrp, mh = master_var
     kr = kp = kh = inflation
     if widen is not None:
         kr, kp, kh = max(kr, widen[0]), max(kp, widen[1]), max(kh, widen[2])
-    return (kr * math.sqrt(r * r + tilt_consider_var + rotation_var + br + mrp),
-            kp * math.sqrt(p * p + tilt_consider_var + rotation_var + bp + mrp),
-            kh * math.sqrt(h * h + rotation_var + bh + mh))
+    sr = kr * math.sqrt(r * r + tilt_consider_var + rotation_var + br + mrp)
+    sp = kp * math.sqrt(p * p + tilt_consider_var + rotation_var + bp + mrp)
+    sh = kh * math.sqrt(h * h + rotation_var + bh + mh)
+    if drag_var is None:
+        return (sr, sp, sh)
+    return (math.sqrt(sr * sr + drag_var[0]), math.sqrt(sp * sp + drag_var[1]), math.sqrt(sh * sh + drag_var[2]))
 
 
 def master_error_variance(att_sigma: float, heading_sigma: float) -> tuple:

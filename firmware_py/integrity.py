@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 
 from . import consistency
-from .alignment_types import NO_WIDENING
+from .alignment_types import NO_DRAG, NO_WIDENING
 from .flexure_level import RISE_RATIO as FLEX_MISMATCH_BOUND
 from .frames import Integrity
 
@@ -79,6 +79,7 @@ class _StepRecord:
     inflation: float
     verdicts: int               # consistent * 2 + inconsistent: the window's part of assess's state slot
     widen: tuple | None         # per-channel factors of the increment check (None: all 1)
+    drag_var: tuple | None      # per-channel variance it adds, rad^2 (None: none)
     consider_kf: int | None = None
     tilt_var: float = 0.0
     rotation_var: float = 0.0
@@ -97,10 +98,11 @@ class SigmaBudget:
     bias_tail_var: tuple = (0.0, 0.0, 0.0)  # turn-on biases beyond the prior, rad^2 per axis
     master_var: tuple = (0.0, 0.0)      # the master's own error, roll/pitch and heading, rad^2
     widen: tuple = NO_WIDENING  # (roll, pitch, heading) increment-check factors, where above inflation
+    drag_var: tuple = NO_DRAG   # (roll, pitch, heading) the mounting's excess drag, rad^2, added
 
     def reported(self) -> tuple[float, float, float]:
         return consistency.honest_sigma(self.filter_sigma, self.inflation, self.tilt_var, self.rotation_var,
-                                        self.bias_tail_var, self.master_var, self.widen)
+                                        self.bias_tail_var, self.master_var, self.widen, self.drag_var)
 
 
 def channel_state(sigma_rad: float, limit_deg: float, invalid_deg: float, inconsistent: bool) -> Channel:
@@ -134,6 +136,7 @@ class AttitudeIntegrity:
         # the newest step's increment-check factors (UpdateResult.increment_factor): the mounting
         # estimate moved further than its variance allows, on those channels
         self._increment = NO_WIDENING
+        self._drag_var = NO_DRAG
         # assess returns one of a few IntegrityStates (3 x 3 channel states, tight, two window
         # verdicts): each built once, at its first use, then shared (frozen; building one costs
         # more than the rest of assess, once per IMU sample)
@@ -148,6 +151,7 @@ class AttitudeIntegrity:
         self._epoch += 1
         self._flex_mismatch = 1.0
         self._increment = NO_WIDENING
+        self._drag_var = NO_DRAG
         L = ta.layout
         self._p0_nabla = tuple(float(ta.kf.P[i, i]) for i in range(L.nabla.start, L.nabla.start + 3))
 
@@ -156,6 +160,7 @@ class AttitudeIntegrity:
         self.nis.update((result.nis_vel, result.nis_att))
         self._flex_mismatch = result.flexure_mismatch
         self._increment = result.increment_factor
+        self._drag_var = result.drag_var
         self._epoch += 1
 
     def _step_record(self) -> "_StepRecord":
@@ -183,8 +188,10 @@ class AttitudeIntegrity:
                 # ship-flexure run, 2x the configured hull, that was 100 % inside 3 sigma)
                 cap = mon.cfg.max_inflation
                 widen = (min(inc[0], cap), min(inc[1], cap), min(inc[2], cap))
+            dv = self._drag_var
             rec = self._record = _StepRecord(self._epoch, consistent, too_large, inconsistent,
-                                             inflation, consistent * 2 + inconsistent, widen)
+                                             inflation, consistent * 2 + inconsistent, widen,
+                                             dv if dv is not NO_DRAG and max(dv) > 0.0 else None)
         return rec
 
     def sigma(self, ta, t_us: int | None = None) -> tuple[float, float, float]:
@@ -195,7 +202,7 @@ class AttitudeIntegrity:
             return sig
         rec = self._considered(ta)
         return consistency.honest_sigma(sig, rec.inflation, rec.tilt_var, rec.rotation_var, rec.bias_tail_var,
-                                        ta.master_att_var, rec.widen)
+                                        ta.master_att_var, rec.widen, rec.drag_var)
 
     def budget(self, ta, t_us: int | None = None) -> SigmaBudget:
         """What :meth:`sigma` is made of now (a diagnostic: bench/sigma_budget.py; not per output)."""
@@ -204,7 +211,8 @@ class AttitudeIntegrity:
             return SigmaBudget(sig, 0.0, 0.0, 1.0)
         rec = self._considered(ta)
         return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var,
-                           ta.master_att_var, rec.widen if rec.widen is not None else NO_WIDENING)
+                           ta.master_att_var, rec.widen if rec.widen is not None else NO_WIDENING,
+                           rec.drag_var if rec.drag_var is not None else NO_DRAG)
 
     def _considered(self, ta) -> "_StepRecord":
         """This epoch's record with the consider terms of the engine ``ta`` filled in."""

@@ -45,8 +45,9 @@ def vehicle_run():
 def test_default_models_the_rotation_and_stays_honest(vehicle_run):
     on, off = with_and_without(vehicle_run, "estimate_accel_rotation", PITCH, CONVERGE_S)
     # without the block: a larger error the sigma must absorb (NEES 2.28 against 0.81 measured;
-    # before the bias-tail consider term it was valid beyond 3 sigma for 5.1 s)
-    assert off.nees > 2.0 * on.nees
+    # before the bias-tail consider term it was valid beyond 3 sigma for 5.1 s; 1.60 since the
+    # mounting's increment check widens the sigma of the filter that lacks the block, phase 21)
+    assert off.nees > 1.5 * on.nees
     # with it: inside 3 sigma, never valid beyond it for more than the 1 s target
     assert on.inside_3sigma >= 0.99 and on.longest_bad_s <= 1.0
     assert on.rms_deg < 0.85 * off.rms_deg

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from firmware_py.alignment_types import NO_WIDENING
-from firmware_py.increment_check import BOUND, FADE_WINDOWS, WINDOW_S, IncrementCheck
+from firmware_py.increment_check import BOUND, DRAG_GATE, FADE_WINDOWS, WINDOW_S, IncrementCheck
 
 DT = 0.1        # a 10 Hz master
 
@@ -110,3 +110,25 @@ def test_the_widened_sigma_reaches_the_channel_it_names():
     wid = consistency.honest_sigma(s, 1.5, 0.0, widen=(1.0, 1.2, 3.0))
     assert wid[0] == pytest.approx(base[0]) and wid[1] == pytest.approx(base[1])   # inflation larger
     assert wid[2] == pytest.approx(2.0 * base[2])
+
+
+def test_a_fast_large_drag_adds_its_own_size_to_the_variance():
+    """A drag far beyond the variance in a few windows (a restart under wave-driven bending: the
+    heading mounting 1.1 deg in 6 s at a sigma of 0.1 deg) is added as the displacement beyond
+    what the variance allowed; a factor on a small sigma could not cover it."""
+    check = IncrementCheck()
+    steps = int(round(WINDOW_S / DT))
+    move, drop = 0.006, 1e-6            # 0.006 rad per window against a variance drop of 1e-6
+    for _ in range(3 * steps):
+        check.observe((0.0, 0.0, move / steps), (drop / steps,) * 3, (0.0,) * 3, DT)
+    excess = move * move - DRAG_GATE * drop
+    k = 1.0 - 1.0 / FADE_WINDOWS
+    assert check.drag()[2] == pytest.approx(excess * (1 + k + k * k))
+    assert check.drag_var_rph == pytest.approx((0.0, 0.0, excess * (1 + k + k * k)))
+    # reported: the scaled sigma with the drag's variance added, heading only
+    from firmware_py import consistency
+    s = (1e-3, 1e-3, 1e-3)
+    got = consistency.honest_sigma(s, 1.0, 0.0, widen=check.factor_rph, drag_var=check.drag_var_rph)
+    f = check.factor_rph[2]
+    assert got[0] == pytest.approx(1e-3) and got[2] == pytest.approx(math.sqrt((f * 1e-3) ** 2 + check.drag()[2]))
+    assert 3.0 * got[2] > 3 * move and got[2] > 5.0 * got[0]     # 3 sigma covers the whole drag

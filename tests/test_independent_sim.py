@@ -183,7 +183,7 @@ def test_a_hull_flexing_six_times_the_configured_level_is_learned_not_hidden(tmp
     frames, fw = replay_in_process(rec)
     assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]
     err1, sig1, _ = scored_frames(rec, frames, CONVERGE_S)
-    assert np.mean(np.abs(err1[:, 2]) <= 3.0 * sig1[:, 2]) > 0.9      # 94.9 %
+    assert np.mean(np.abs(err1[:, 2]) <= 3.0 * sig1[:, 2]) > 0.95     # 98.0 %
 
     rec.config.write_text(config + "adaptive_flexure = false\nincrement_check = false\n")
     frames, fw = replay_in_process(rec)
@@ -199,14 +199,16 @@ def test_strong_wave_bending_drags_the_mounting_and_the_heading_sigma_says_so(tm
     under the bending, the heading dragged 1-1.7 deg off at sigma 0.12-0.25 deg (77 % inside
     3 sigma, docs/consistency.md phase 20). The mounting's heading estimate moves many times
     further than its variance allows meanwhile: the increment check widens the heading sigma
-    (phase 21). Not yet 99 %: open, measured here so a change shows."""
+    (phase 21): the mean of the window statistic widens it steadily, and the distance the
+    mounting was dragged beyond its variance is added to its variance, so the restart's drag is
+    covered as it happens."""
     from independent_case import replay_in_process, scored_frames
 
     rec = record(tmp_path / "wave9", 1, "adis16465", 180.0, flexure_wave_arcmin=(9.0, 13.5, 4.5))
     frames, fw = replay_in_process(rec)
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
-    assert inside[2] > 0.9 and np.all(inside[:2] >= 0.99)       # heading 94.4 %
+    assert np.all(inside >= 0.99)                                # heading 99.7 %
 
     rec.config.write_text(rec.config.read_text() + "increment_check = false\n")
     frames, fw = replay_in_process(rec)
@@ -217,22 +219,25 @@ def test_strong_wave_bending_drags_the_mounting_and_the_heading_sigma_says_so(tm
 @pytest.mark.parametrize("case", ["calm", "harbour"])
 def test_the_increment_check_is_quiet_on_a_hull_the_model_describes(tmp_path, monkeypatch, case):
     """At the configured hull the mounting moves as its variance allows: after the first
-    seconds of a start the check never widens, on ADIS16465 and consumer parts alike."""
+    seconds of a start the check never multiplies a sigma, and what it adds is below a tenth of
+    the reported sigma (in quadrature: < 0.5 %), on ADIS16465 and consumer parts alike."""
     from firmware_py.integrity import AttitudeIntegrity
-    from independent_case import replay_in_process
+    from independent_case import replay_in_process, scored_frames
 
     seen = []
     on_update = AttitudeIntegrity.on_update
 
     def spy(self, result):
-        seen.append((result.t_us, result.increment_factor))
+        seen.append((result.t_us, max(result.increment_factor), max(result.drag_var)))
         on_update(self, result)
     monkeypatch.setattr(AttitudeIntegrity, "on_update", spy)
     kw = {} if case == "calm" else dict(roll_deg=0.5, pitch_deg=0.2, yaw_deg=0.1, heave_m=0.05, speed=0.0)
     for grade in ("adis16465", "consumer"):
         seen.clear()
         rec = record(tmp_path / f"{case}-{grade}", 3, grade, 120.0, **kw)
-        replay_in_process(rec)
+        frames, _ = replay_in_process(rec)
         t0 = seen[0][0]
-        late = [f for t, f in seen if t - t0 > 20e6]
-        assert late and all(max(f) == 1.0 for f in late), (grade, max(max(f) for f in late))
+        late = [(f, d) for t, f, d in seen if t - t0 > 20e6]
+        _, sig, _ = scored_frames(rec, frames, 20.0)
+        tenth = (0.1 * np.radians(np.median(sig, axis=0).min())) ** 2
+        assert late and all(f == 1.0 and d < tenth for f, d in late), (grade, max(late), tenth)

@@ -13,6 +13,7 @@ D = math.radians
 class _Step:
     flexure_mismatch = 1.0          # the hull as modelled
     increment_factor = (1.0, 1.0, 1.0)  # the mounting moves as its variance allows
+    drag_var = (0.0, 0.0, 0.0)
 
     def __init__(self, nis):
         self.nis_vel = self.nis_att = nis

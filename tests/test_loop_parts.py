@@ -205,6 +205,7 @@ def test_judge_memo_holds_until_the_estimate_or_the_monitor_changes():
         nis_vel = nis_att = 1e3
         flexure_mismatch = 1.0
         increment_factor = (1.0, 1.0, 1.0)
+        drag_var = (0.0, 0.0, 0.0)
     st0 = _judged(judge, other)[1]
     for _ in range(judge.integrity.nis.cfg.window):
         judge.on_update(Step())                                       # every step drops the memo
