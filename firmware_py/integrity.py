@@ -97,8 +97,8 @@ class SigmaBudget:
     inflation: float            # the windowed-NIS multiplier, >= 1
     bias_tail_var: tuple = (0.0, 0.0, 0.0)  # turn-on biases beyond the prior, rad^2 per axis
     master_var: tuple = (0.0, 0.0)      # the master's own error, roll/pitch and heading, rad^2
-    widen: tuple = NO_WIDENING  # (roll, pitch, heading) increment-check factors, where above inflation
-    drag_var: tuple = NO_DRAG   # (roll, pitch, heading) the mounting's excess drag, rad^2, added
+    widen: tuple | None = None  # (roll, pitch, heading) increment-check factors, where above inflation
+    drag_var: tuple | None = None   # (roll, pitch, heading) the mounting's excess drag, rad^2, added
 
     def reported(self) -> tuple[float, float, float]:
         return consistency.honest_sigma(self.filter_sigma, self.inflation, self.tilt_var, self.rotation_var,
@@ -133,8 +133,8 @@ class AttitudeIntegrity:
         # the newest step's flexure mismatch (UpdateResult.flexure_mismatch): beyond its bound the
         # hull bends more than the running filter models, which its NIS cannot show
         self._flex_mismatch = 1.0
-        # the newest step's increment-check factors (UpdateResult.increment_factor): the mounting
-        # estimate moved further than its variance allows, on those channels
+        # the newest step's increment check (UpdateResult.increment_factor, .drag_var): the
+        # mounting estimate moved further than its variance allows, on those channels
         self._increment = NO_WIDENING
         self._drag_var = NO_DRAG
         # assess returns one of a few IntegrityStates (3 x 3 channel states, tight, two window
@@ -211,8 +211,7 @@ class AttitudeIntegrity:
             return SigmaBudget(sig, 0.0, 0.0, 1.0)
         rec = self._considered(ta)
         return SigmaBudget(sig, rec.tilt_var, rec.rotation_var, rec.inflation, rec.bias_tail_var,
-                           ta.master_att_var, rec.widen if rec.widen is not None else NO_WIDENING,
-                           rec.drag_var if rec.drag_var is not None else NO_DRAG)
+                           ta.master_att_var, rec.widen, rec.drag_var)
 
     def _considered(self, ta) -> "_StepRecord":
         """This epoch's record with the consider terms of the engine ``ta`` filled in."""

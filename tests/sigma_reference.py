@@ -9,8 +9,8 @@ from firmware_py import consistency
 def reported_sigma(engine, inflation: float, p0_nabla: tuple, increment=None) -> tuple:
     """(roll, pitch, heading) 1-sigma as :meth:`AttitudeIntegrity.sigma` reports it for
     ``engine``, with the NIS ``inflation`` and the three accelerometer-bias variances the engine
-    started from; ``increment``: the newest step's (increment_factor, drag_var), the mounting's
-    increment check (None: none)."""
+    started from; ``increment``: the newest step's (increment_factor, drag_var) of the mounting's
+    increment check and the NIS monitor's max_inflation that caps the factors (None: none)."""
     P, imu = engine.kf.P, engine.cfg.imu
     n0, ph = engine.layout.nabla.start, engine.layout.phi.start
     tilt = consistency.consider_tilt_variance((float(P[n0, n0]), float(P[n0 + 1, n0 + 1])), p0_nabla[:2],
@@ -20,8 +20,8 @@ def reported_sigma(engine, inflation: float, p0_nabla: tuple, increment=None) ->
                                                    engine.attitude_jacobian())
     widen = drag = None
     if increment is not None:
-        f, d = increment
-        widen = tuple(min(x, 10.0) for x in f) if max(f) > 1.0 else None     # NisMonitorConfig.max_inflation
+        f, d, cap = increment
+        widen = tuple(min(x, cap) for x in f) if max(f) > 1.0 else None
         drag = d if max(d) > 0.0 else None
     return consistency.honest_sigma(engine.attitude_sigma(), inflation, tilt,
                                     consistency.case_rotation_variance(imu.gyro_misalign_sigma), tail,

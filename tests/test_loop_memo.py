@@ -65,7 +65,7 @@ def _fresh_judgement(fw):
     ta, m = fw.ta, fw.integrity
     mon, c = m.nis, m.cfg
     # the newest step's increment check: an input of the rules, as the NIS window is
-    sig = reported_sigma(ta, mon.inflation(), m._p0_nabla, (m._increment, m._drag_var))
+    sig = reported_sigma(ta, mon.inflation(), m._p0_nabla, (m._increment, m._drag_var, mon.cfg.max_inflation))
     sr, sp, sh = sig
     consistent = mon.consistent()
     rp = channel_state(max(sr, sp), c.degraded_sigma_deg, c.invalid_sigma_deg, mon.too_large())
