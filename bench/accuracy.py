@@ -50,13 +50,23 @@ def parse_cells(ap, argv, prog: str):
 
 
 def cells_from_args(a) -> tuple[list[str], list[str]]:
-    """The scenarios and grades of :func:`add_cell_arguments`' parsed options, the seeds, the
-    duration and (where the script has one) the convergence window checked; ValueError naming the
-    option (the bench scripts print it as their one line)."""
-    from tools.sim.scenarios import get_scenario
-
+    """The scenarios and grades of :func:`add_cell_arguments`' parsed options, checked with the
+    seeds, duration, jobs and (where the script has one) convergence window by
+    :func:`check_matrix`; ValueError naming the option (the bench scripts print it as their one
+    line)."""
     scenarios = [s for s in a.scenarios.split(",") if s]
     grades = [g for g in a.grades.split(",") if g]
+    converge = getattr(a, "converge", None)
+    check_matrix(scenarios, grades, a.seeds, a.duration, 0.0 if converge is None else converge, a.jobs)
+    return scenarios, grades
+
+
+def check_matrix(scenarios, grades, n_seeds: int, duration_s: float, converge_s: float, jobs: int) -> None:
+    """The matrix options of ``shipatt bench accuracy`` and ``bench consistency`` checked before a
+    run (a bad name would stop a worker with a traceback; zero seeds would write an empty table
+    over the section); ValueError naming the option."""
+    from tools.sim.scenarios import get_scenario
+
     for s in scenarios:
         try:
             get_scenario(s)
@@ -65,12 +75,18 @@ def cells_from_args(a) -> tuple[list[str], list[str]]:
     bad = [g for g in grades if g not in GRADES]
     if bad:
         raise ValueError(f"--grades: unknown {', '.join(bad)}; known: {', '.join(GRADES)}")
-    if a.seeds < 1 or not a.duration > 0:
-        raise ValueError("need --seeds >= 1 and --duration > 0")
-    converge = getattr(a, "converge", None)
-    if converge is not None and not 0 <= converge < a.duration:
+    if not scenarios or not grades:
+        raise ValueError("--scenarios and --grades need at least one name each")
+    if n_seeds < 1:
+        raise ValueError("--seeds must be at least 1")
+    if jobs < 1:
+        raise ValueError("--jobs must be at least 1")
+    if not duration_s > 0:
+        raise ValueError("--duration must be above 0")
+    if not 0 <= converge_s < duration_s:
         raise ValueError("need 0 <= --converge < --duration")
-    return scenarios, grades
+
+
 FILTERS = KALMAN_FILTERS                # every filter engine
 FREE = "free-inertial"
 EXTENSION_KEYS = ("estimate_lever_arm", "estimate_mounting", "estimate_delay", "estimate_flexure")
@@ -733,13 +749,13 @@ def consistency_markdown(spec: ConsistencySpec, rows: list[dict], wall_s: float,
 
 def consistency_main(argv: list[str]) -> int:
     """``shipatt bench consistency``: the Monte Carlo above -> BENCHMARKS.md (consistency section)."""
-    import argparse
     import json
 
     from bench.common import command_line, machine_info, machine_markdown, write_section
+    from tools.args import Parser       # one line per bad option, as every shipatt command
 
-    ap = argparse.ArgumentParser(prog="shipatt bench consistency",
-                                 description="sigma honesty Monte Carlo -> BENCHMARKS.md (consistency section)")
+    ap = Parser(prog="shipatt bench consistency",
+                description="sigma honesty Monte Carlo -> BENCHMARKS.md (consistency section)")
     ap.add_argument("--quick", action="store_true", help="a few minutes: 3 scenarios, 3 seeds, 90 s")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 20)")
     ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
@@ -753,7 +769,7 @@ def consistency_main(argv: list[str]) -> int:
     ap.add_argument("--results", default=None, help="JSON rows (default: bench/results/consistency.json for "
                     "BENCHMARKS.md, else the output's name with .json)")
     args = ap.parse_args(argv)
-    spec = ConsistencySpec(jobs=max(1, args.jobs))
+    spec = ConsistencySpec(jobs=args.jobs)
     if args.quick:
         spec.scenarios = ("ship-ss2", "ship-ss5", "ship-harbour")
         spec.seeds, spec.duration_s, spec.converge_s = (1, 2, 3), 90.0, 30.0
@@ -765,8 +781,6 @@ def consistency_main(argv: list[str]) -> int:
     if bad:
         ap.error(f"--configs: unknown {', '.join(bad)}; known: {', '.join(CONFIGS)}")
     if args.seeds is not None:
-        if args.seeds < 1:
-            ap.error("--seeds must be at least 1")
         spec.seeds = tuple(range(1, args.seeds + 1))
     if args.duration is not None:
         spec.duration_s = args.duration
@@ -774,9 +788,9 @@ def consistency_main(argv: list[str]) -> int:
         spec.converge_s = args.converge
     if args.sensor_model:
         spec.sensor_model = args.sensor_model
-    if spec.converge_s >= spec.duration_s:
-        ap.error("--converge must be shorter than --duration")
     try:
+        check_matrix(spec.scenarios, spec.grades, args.seeds if args.seeds is not None else len(spec.seeds),
+                     spec.duration_s, spec.converge_s, spec.jobs)
         from tools.sim.scenarios import get_scenario
         for s in spec.scenarios:
             for g in spec.grades:

@@ -105,6 +105,25 @@ def test_bench_refuses_results_over_its_markdown(which, tmp_path):
     assert md.read_text() == "# mine\n\nkept\n"
 
 
+@pytest.mark.parametrize("which", ["accuracy", "consistency"])
+@pytest.mark.parametrize("bad, names", [
+    (("--scenarios", "ship-ss5,nosuch"), ("--scenarios", "nosuch")),
+    (("--grades", "nosuch"), ("--grades", "nosuch")),
+    (("--seeds", "0"), ("--seeds",)),
+    (("--jobs", "0"), ("--jobs",)),
+    (("--converge", "-1"), ("--converge",)),
+    (("--duration", "10", "--converge", "20"), ("--converge", "--duration")),
+])
+def test_bench_matrix_options_are_checked_before_the_run(which, bad, names, tmp_path):
+    """A bad matrix option is refused before any worker starts (an unknown scenario or grade
+    stopped `bench accuracy` with a traceback; zero seeds wrote an empty table over the section)."""
+    md = tmp_path / "B.md"
+    md.write_text("# mine\n\nkept\n")
+    one_line_error(shipatt("bench", which, *bad, "-o", md, timeout=60), *names)
+    assert md.read_text() == "# mine\n\nkept\n"
+    assert not (tmp_path / "bench").exists()
+
+
 def test_replay_and_import_create_missing_output_directories(sim, tmp_path):
     out = tmp_path / "a" / "b" / "out.log"
     r = shipatt("replay", sim / "bus.log", "-o", out)

@@ -84,7 +84,7 @@ def _accuracy(argv: list[str]) -> int:
     from bench import accuracy as acc
     from bench.common import command_line, machine_info, machine_markdown, write_section
 
-    spec = acc.MatrixSpec(jobs=max(1, args.jobs), scheduler=args.scheduler)
+    spec = acc.MatrixSpec(jobs=args.jobs, scheduler=args.scheduler)
     if args.quick:
         spec.scenarios = ("ship-ss5", "paper-vehicle-1")
         spec.grades = ("adis16470",)
@@ -107,8 +107,11 @@ def _accuracy(argv: list[str]) -> int:
         spec.duration_s = args.duration
     if args.converge is not None:
         spec.converge_s = args.converge
-    if spec.converge_s >= spec.duration_s:
-        ap.error("--converge must be shorter than --duration")
+    try:
+        acc.check_matrix(spec.scenarios, spec.grades, args.seeds if args.seeds is not None else len(spec.seeds),
+                         spec.duration_s, spec.converge_s, spec.jobs)
+    except ValueError as exc:
+        ap.error(str(exc))
 
     out = Path(args.output)
     info = machine_info()   # before the run: the load average shows what else the machine was doing
