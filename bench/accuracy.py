@@ -19,6 +19,7 @@ import numpy as np
 from bench.common import Frame, Spread, spread
 from firmware_py.imu_model import IMU_GRADES
 from firmware_py.kalman import FILTERS as KALMAN_FILTERS
+from tools.args import nonneg_float, positive_float
 
 SCENARIOS = ("paper-vehicle-1", "paper-vehicle-2", "ship-ss3", "ship-ss4", "ship-ss5", "ship-ss6",
              "ship-flexure", "ship-dropouts")
@@ -31,7 +32,7 @@ def add_cell_arguments(ap, scenarios: str, grades: str, seeds: int, duration_s: 
     ap.add_argument("--scenarios", default=scenarios)
     ap.add_argument("--grades", default=grades)
     ap.add_argument("--seeds", type=int, default=seeds)
-    ap.add_argument("--duration", type=float, default=duration_s)
+    ap.add_argument("--duration", type=positive_float, default=duration_s)
     ap.add_argument("--jobs", type=int, default=2)
 
 
@@ -758,8 +759,8 @@ def consistency_main(argv: list[str]) -> int:
                 description="sigma honesty Monte Carlo -> BENCHMARKS.md (consistency section)")
     ap.add_argument("--quick", action="store_true", help="a few minutes: 3 scenarios, 3 seeds, 90 s")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 20)")
-    ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
-    ap.add_argument("--converge", type=float, default=None, help="convergence window, s (default 60)")
+    ap.add_argument("--duration", type=positive_float, default=None, help="ship time per run, s (default 180)")
+    ap.add_argument("--converge", type=nonneg_float, default=None, help="convergence window, s (default 60)")
     ap.add_argument("--scenarios", default=None, help="comma-separated subset of scenarios")
     ap.add_argument("--grades", default=None, help="comma-separated subset of IMU grades")
     ap.add_argument("--configs", default=None, help=f"comma-separated configurations ({', '.join(CONFIGS)})")

@@ -124,6 +124,29 @@ def test_bench_matrix_options_are_checked_before_the_run(which, bad, names, tmp_
     assert not (tmp_path / "bench").exists()
 
 
+@pytest.mark.parametrize("argv, option", [
+    (["sim", "ship-ss5", "--duration", "nan", "-o", "{tmp}/s"], "--duration"),
+    (["sim", "ship-ss5", "--duration", "inf", "-o", "{tmp}/s"], "--duration"),
+    (["demo", "--duration", "inf", "-o", "{tmp}/d"], "--duration"),
+    (["emulate", "ship-ss5", "--duration", "inf"], "--duration"),
+    (["emulate", "ship-ss5", "--speed", "inf"], "--speed"),
+    (["run", "--interface", "virtual", "--duration", "nan"], "--duration"),
+    (["run", "--interface", "virtual", "--duration", "-1"], "--duration"),
+    (["report", "{tmp}/none.log", "-o", "{tmp}/r", "--converge", "-1"], "--converge"),
+    (["batch", "{tmp}/none.log", "-o", "{tmp}/b", "--converge", "inf"], "--converge"),
+    (["monitor", "--interface", "virtual", "--duration", "-1"], "--duration"),
+    (["busload", "--limit", "inf"], "--limit"),
+    (["bench", "speed", "--replay-seconds", "nan", "-o", "{tmp}/B.md"], "--replay-seconds"),
+])
+def test_a_non_finite_or_negative_number_is_refused_by_its_option(argv, option, tmp_path):
+    """A duration, window, speed or limit of NaN, infinity or below 0 is refused by the option's
+    type (before: tracebacks converting NaN/inf to an integer, a live run stopping at once as an
+    internal error, a negative convergence window taken)."""
+    r = shipatt(*[a.replace("{tmp}", str(tmp_path)) for a in argv], timeout=60)
+    one_line_error(r, option)
+    assert not any(tmp_path.iterdir())
+
+
 def test_replay_and_import_create_missing_output_directories(sim, tmp_path):
     out = tmp_path / "a" / "b" / "out.log"
     r = shipatt("replay", sim / "bus.log", "-o", out)

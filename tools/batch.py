@@ -297,7 +297,7 @@ def overwritten_input(logs: list[str], outdir: str, names: list[str]) -> str | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tools.args import Parser
+    from tools.args import Parser, nonneg_float
 
     ap = Parser(prog="shipatt batch", description=__doc__)
     ap.add_argument("logs", nargs="+", metavar="LOG", help="inbound candump -L logs")
@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheduler", metavar="ADDR", help="an existing Dask scheduler, e.g. tcp://HOST:8786")
     ap.add_argument("--workers", type=int, default=None,
                     help="local worker processes (default: cores; 1: serial, in this process)")
-    ap.add_argument("--converge", type=float, default=DEFAULT_CONVERGE_S,
+    ap.add_argument("--converge", type=nonneg_float, default=DEFAULT_CONVERGE_S,
                     help=f"seconds excluded from the sigma statistics (default {DEFAULT_CONVERGE_S:g})")
     ap.add_argument("--progress", action="store_true", default=None, help="force the progress bar")
     args = ap.parse_args(argv)

@@ -15,7 +15,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from tools.args import Parser
+from tools.args import Parser, nonneg_float, positive_float
 
 
 def _importable_bench() -> None:
@@ -65,8 +65,8 @@ def _accuracy(argv: list[str]) -> int:
                     help="smoke size: 2 scenarios, 1 grade, 2 variants, 1 seed, 30 s; writes to a scratch "
                     "directory")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per cell (default 3)")
-    ap.add_argument("--duration", type=float, default=None, help="ship time per run, s (default 180)")
-    ap.add_argument("--converge", type=float, default=None, help="convergence window, s (default 60)")
+    ap.add_argument("--duration", type=positive_float, default=None, help="ship time per run, s (default 180)")
+    ap.add_argument("--converge", type=nonneg_float, default=None, help="convergence window, s (default 60)")
     ap.add_argument("--jobs", "--workers", type=int, default=os.cpu_count() or 1,
                     help="local worker processes (default: cores; 1: serial, in this process)")
     ap.add_argument("--scheduler", default=None, metavar="ADDR",
@@ -149,9 +149,9 @@ def _speed(argv: list[str]) -> int:
     ap = Parser(prog="shipatt bench speed",
                                  description="replay throughput, live loop, max frame rate -> BENCHMARKS.md")
     ap.add_argument("--quick", action="store_true", help="smoke size (seconds); writes to a scratch directory")
-    ap.add_argument("--live-seconds", type=float, default=None, help="live loop duration, s (default 60)")
+    ap.add_argument("--live-seconds", type=positive_float, default=None, help="live loop duration, s (default 60)")
     ap.add_argument("--repeats", type=int, default=None, help="replay repetitions (default 5)")
-    ap.add_argument("--replay-seconds", type=float, default=None, help="ship time replayed, s (default 60)")
+    ap.add_argument("--replay-seconds", type=positive_float, default=None, help="ship time replayed, s (default 60)")
     _output_options(ap, "speed")
     args = ap.parse_args(argv)
     args.output = _output_path(args)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Iterator
 
 import cantools
-from tools.args import Parser, warn_skipped
+from tools.args import Parser, positive_float, warn_skipped
 
 STUFFABLE_STD = 34      # SOF 1 + id 11 + RTR 1 + IDE 1 + r0 1 + DLC 4 + CRC 15
 STUFFABLE_EXT = 54      # SOF 1 + id 11 + SRR 1 + IDE 1 + id 18 + RTR 1 + r1 1 + r0 1 + DLC 4 + CRC 15
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="override the rate of a data set (IMU, MASTER, ...) or message; repeatable")
     p.add_argument("log_file", nargs="?", metavar="LOG", help="measure the load of this candump -L log")
     p.add_argument("--log", help="the same as LOG (default: none: the load from the DBC)")
-    p.add_argument("--limit", type=float, default=LOAD_LIMIT * 100, help="load limit in %% (exit 1 above)")
+    p.add_argument("--limit", type=positive_float, default=LOAD_LIMIT * 100, help="load limit in %% (exit 1 above)")
     from drivers.candump import add_strict_option, log_reader_for
     add_strict_option(p)
     args = p.parse_args(argv)
@@ -222,8 +222,6 @@ def main(argv: list[str] | None = None) -> int:
     lo, hi = RANGES[("bus", "bitrate")]
     if not lo <= args.bitrate <= hi:
         p.error(f"--bitrate {args.bitrate}: outside the plausible range {lo:g}..{hi:g} bit/s")
-    if not args.limit > 0:
-        p.error(f"--limit {args.limit:g}: must be a positive percentage")
     if args.log_file is not None:
         if args.log is not None and args.log != args.log_file:
             p.error("give the log once: LOG or --log")

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tools.args import Parser
+from tools.args import Parser, nonneg_float, positive_float
 
 DEFAULT_SCENARIO = "ship-ss5"
 DEFAULT_DURATION_S = 180.0
@@ -193,24 +193,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = Parser(prog="shipatt demo", description=__doc__)
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO, choices=sorted(SCENARIOS), metavar="SCENARIO",
                     help=f"named scenario: {', '.join(SCENARIOS)} (default: %(default)s)")
-    ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, help="ship time, s (default: %(default)s)")
+    ap.add_argument("--duration", type=positive_float, default=DEFAULT_DURATION_S, help="ship time, s (default: %(default)s)")
     ap.add_argument("--seed", type=int, default=1, help="random seed (default: %(default)s)")
     ap.add_argument("--imu-grade", "--imu", dest="imu_grade", default=default_grade, choices=sorted(IMU_GRADES),
                     metavar="GRADE", help=f"stern IMU grade: {' | '.join(IMU_GRADES)} (default: %(default)s, "
                     "the scenarios')")
     ap.add_argument("--config", default=None, help="firmware TOML configuration (default: the built-in one, "
                     "with the scenario's lever arm and IMU grade)")
-    ap.add_argument("--converge", type=float, default=60.0,
+    ap.add_argument("--converge", type=nonneg_float, default=60.0,
                     help="convergence time excluded from the stats, s (default: %(default)s)")
     ap.add_argument("--realtime", action="store_true", help="pace ship time to the wall clock (default: as fast "
                     "as the CPU allows)")
     ap.add_argument("-o", "--output", default="demo-out",
                     help="directory for the report picture and summary (default: %(default)s)")
     args = ap.parse_args(argv)
-    if not args.duration > 0:
-        ap.error(f"--duration {args.duration:g}: must be positive")
-    if not args.converge >= 0:
-        ap.error(f"--converge {args.converge:g}: must be >= 0")
     if args.duration <= args.converge:
         ap.error(f"--duration {args.duration:g} s is not longer than --converge {args.converge:g} s: "
                  "no output would be left to judge")

@@ -13,7 +13,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from tools.args import Parser, bus_options, warn_if_alone_on_virtual
+from tools.args import Parser, bus_options, nonneg_float, positive_float, warn_if_alone_on_virtual
 
 
 @dataclass
@@ -59,13 +59,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", help="named scenario or scenario TOML file")
     bus_options(ap)
     ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 1)")
-    ap.add_argument("--duration", type=float, default=None, help="override the scenario duration, s "
+    ap.add_argument("--duration", type=positive_float, default=None, help="override the scenario duration, s "
                     "(default: the scenario's)")
     ap.add_argument("--imu-grade", "--imu", dest="imu_grade", default=None,
                     help="IMU grade override (default: the scenario's)")
-    ap.add_argument("--speed", type=float, default=1.0, help="ship time per wall time, 1 = real time "
+    ap.add_argument("--speed", type=positive_float, default=1.0, help="ship time per wall time, 1 = real time "
                     "(default: %(default)s)")
-    ap.add_argument("--lead", type=float, default=0.2, help="the first frame leaves this many seconds "
+    ap.add_argument("--lead", type=nonneg_float, default=0.2, help="the first frame leaves this many seconds "
                     "after the bus is open (default: %(default)s)")
     ap.add_argument("-o", "--output", default=None, help="directory for truth.npz, scenario.toml, "
                     "emulate.json (default: none written)")
@@ -80,12 +80,6 @@ def main(argv: list[str] | None = None) -> int:
     from tools.sim.transport import inbound_frames
     from tools.sim.writers import write_truth
 
-    if not args.speed > 0:
-        ap.error(f"--speed {args.speed}: must be positive")
-    if not args.lead >= 0:
-        ap.error(f"--lead {args.lead}: must be >= 0")
-    if args.duration is not None and not args.duration > 0:
-        ap.error(f"--duration {args.duration}: must be positive")
     try:
         scenario, file_seed = load_scenario(args.scenario)
         over = {}

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 from firmware_py.codec import Codec, Rejection
 from firmware_py.frames import Diagnostics, SternAccuracy, SternOutput
-from tools.args import Parser, bus_options, warn_if_alone_on_virtual
+from tools.args import Parser, bus_options, nonneg_float, warn_if_alone_on_virtual
 
 DEG = 180.0 / math.pi
 
@@ -70,14 +70,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--count", type=int, default=0,
                     help="stop after this many attitude outputs, 0: forever (default: %(default)s)")
     ap.add_argument("--every", type=int, default=10, help="print every Nth attitude output (default: %(default)s)")
-    ap.add_argument("--timeout", type=float, default=0.0,
+    ap.add_argument("--timeout", type=nonneg_float, default=0.0,
                     help="give up after this many seconds without frames, 0: never (default: %(default)s)")
     ap.add_argument("--log", default=None, help="also write every received output frame to this candump -L "
                     "log (default: none)")
     args = ap.parse_args(argv)
-    for name in ("count", "timeout"):
-        if getattr(args, name) < 0:
-            ap.error(f"--{name} must be >= 0")
+    if args.count < 0:
+        ap.error("--count must be >= 0")
     if args.every < 1:
         ap.error("--every must be >= 1")
 

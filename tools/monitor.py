@@ -24,7 +24,7 @@ from typing import IO
 from firmware_py.codec import SETS, Codec, Rejection
 from firmware_py.frames import (Diagnostics, ImuSample, MasterNav, MasterPosition, Reject, SternAccuracy,
                                 SternOutput, SternStatus)
-from tools.args import Parser, warn_skipped, bus_options, warn_if_alone_on_virtual
+from tools.args import Parser, bus_options, nonneg_float, positive_float, warn_if_alone_on_virtual, warn_skipped
 
 DEG = 180.0 / math.pi
 US = 1_000_000
@@ -271,9 +271,9 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
     ap.add_argument("log", nargs="?", metavar="LOG", help="monitor this candump -L log instead of the live bus")
     ap.add_argument("--log", dest="log_option", help=argparse.SUPPRESS)    # old spelling, kept for scripts
     bus_options(ap)
-    ap.add_argument("--speed", type=float, default=1.0, help="log replay speed (1 = real time, 0 = at once)")
-    ap.add_argument("--refresh", type=float, default=4.0, help="redraws per second")
-    ap.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: never / end of log)")
+    ap.add_argument("--speed", type=nonneg_float, default=1.0, help="log replay speed (1 = real time, 0 = at once)")
+    ap.add_argument("--refresh", type=positive_float, default=4.0, help="redraws per second")
+    ap.add_argument("--duration", type=nonneg_float, default=0.0, help="stop after this many seconds (0: never / end of log)")
     ap.add_argument("--once", action="store_true", help="no live view: print one snapshot at the end")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
     from drivers.candump import add_strict_option, log_reader_for
@@ -283,10 +283,6 @@ def main(argv: list[str] | None = None, stdout: IO[str] | None = None) -> int:
         ap.error("give the log once (LOG or --log)")
     args.log = args.log or args.log_option
     stdout = stdout or sys.stdout
-    if not args.refresh > 0:
-        ap.error("--refresh must be > 0")
-    if args.speed < 0:
-        ap.error("--speed must be >= 0")
     try:
         codec = Codec.from_file(args.dbc)
     except (OSError, ValueError) as exc:

@@ -18,7 +18,7 @@ import numpy as np
 
 from firmware_py.frames import Mode, Reject, SternStatus
 from tools import evaluate
-from tools.args import Parser
+from tools.args import Parser, nonneg_float
 # the data model lives in tools/logdata.py (shared with the plots and shipatt batch); these names
 # are the report's reading steps
 from tools.logdata import (TOO_CALM_LEFT, VAR_LEFT_STATES, Analysis, LogScan, analyse, load_truth,
@@ -351,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--inbound", help="inbound log (IMU and master traffic) for the master's attitude and frame "
                     "statistics; not needed when OUTPUT_LOG holds all traffic")
     ap.add_argument("-o", "--output", required=True, help="directory for plots, summary.json, summary.md")
-    ap.add_argument("--converge", type=float, default=60.0, help="seconds excluded from the statistics (default 60)")
+    ap.add_argument("--converge", type=nonneg_float, default=60.0, help="seconds excluded from the statistics (default 60)")
     ap.add_argument("--dbc", default=None, help="DBC file (default: protocol v1)")
     ap.add_argument("--progress", action="store_true", default=None, help="force the progress bars (default: only on a terminal)")
     from drivers.candump import add_strict_option

@@ -119,12 +119,12 @@ class _ReportedByBusWatch(logging.Filter):
 def build_parser() -> argparse.ArgumentParser:
     from drivers.logsetup import LEVELS
 
-    from tools.args import Parser, bus_options
+    from tools.args import Parser, bus_options, positive_float
 
     ap = Parser(prog="shipatt run", description=__doc__)
     bus_options(ap, default_from_config=True)
     ap.add_argument("--config", help="firmware TOML configuration (default: built-in defaults)")
-    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until SIGTERM/SIGINT)")
+    ap.add_argument("--duration", type=positive_float, default=None, help="stop after this many seconds (default: run until SIGTERM/SIGINT)")
     ap.add_argument("--log-level", choices=LEVELS, default="info",
                     help="least severe messages logged (default info: start/stop, mode changes, faults)")
     ap.add_argument("--quiet", action="store_true", help="same as --log-level warning (faults only)")

@@ -160,18 +160,15 @@ def run_selftest(port, cfg, duration_s: float = DEFAULT_DURATION_S) -> list[Chec
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tools.args import Parser
+    from tools.args import Parser, positive_float
 
     ap = Parser(prog="shipatt selftest", description=__doc__)
     from tools.args import bus_options
     bus_options(ap, default_from_config=True)
     ap.add_argument("--config", help="firmware TOML configuration (default: built-in defaults)")
-    ap.add_argument("--duration", type=float, default=DEFAULT_DURATION_S,
+    ap.add_argument("--duration", type=positive_float, default=DEFAULT_DURATION_S,
                     help=f"listen this many seconds (default {DEFAULT_DURATION_S:g})")
     args = ap.parse_args(argv)
-    if not args.duration > 0:
-        print("shipatt selftest: --duration must be positive", file=sys.stderr)
-        return exitcodes.CONFIG
 
     import can
 

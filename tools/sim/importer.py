@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-from tools.args import Parser
+from tools.args import Parser, nonneg_float
 
 DEG = math.pi / 180.0
 # wire ranges of protocol v1 (docs/protocol-design.md): beyond them the value is clipped and the
@@ -304,12 +304,12 @@ def main(argv=None) -> int:
                     help="IMU arrival after its time of validity, us (default: %(default)s)")
     ap.add_argument("--master-latency-us", type=int, default=0,
                     help="master output latency (arrival after the measurement time), us (default: %(default)s)")
-    ap.add_argument("--position-rate", type=float, default=10.0,
+    ap.add_argument("--position-rate", type=nonneg_float, default=10.0,
                     help="position sets per s, 0: none (default: %(default)s)")
-    ap.add_argument("--master-rp-sigma-deg", type=float, default=DEFAULT_MASTER_RP_SIGMA_DEG,
+    ap.add_argument("--master-rp-sigma-deg", type=nonneg_float, default=DEFAULT_MASTER_RP_SIGMA_DEG,
                     help="the master's roll/pitch 1-sigma, deg, sent where MASTER.csv has no rp_sigma "
                          "column (its data sheet; default: %(default)s)")
-    ap.add_argument("--master-heading-sigma-deg", type=float, default=DEFAULT_MASTER_HEADING_SIGMA_DEG,
+    ap.add_argument("--master-heading-sigma-deg", type=nonneg_float, default=DEFAULT_MASTER_HEADING_SIGMA_DEG,
                     help="the master's heading 1-sigma, deg, sent where MASTER.csv has no heading_sigma "
                          "column (default: %(default)s)")
     ap.add_argument("--channel", default="can0", help="channel name written in the log (default: %(default)s)")
@@ -322,8 +322,6 @@ def main(argv=None) -> int:
     for name in ("imu_latency_us", "master_latency_us"):
         if getattr(args, name) < 0:
             ap.error(f"--{name.replace('_', '-')} must be >= 0")
-    if not args.position_rate >= 0:
-        ap.error("--position-rate must be >= 0")
     try:
         refuse_inputs([args.output], [args.imu_csv, args.master_csv])
         imu = _read(read_imu_csv, args.imu_csv)

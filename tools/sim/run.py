@@ -8,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from tools.args import Parser
+from tools.args import Parser, positive_float
 from tools.sim.scenarios import SCENARIOS, Scenario, get_scenario
 from tools.sim.sensors import IMU_GRADES, SENSOR_MODELS
 from tools.sim.simulation import simulate
@@ -36,7 +36,7 @@ def main_sim(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=None, help="random seed (default: the file's, or 0)")
     ap.add_argument("-o", "--output", help="output directory (created if missing; required)")
     ap.add_argument("--outdir", dest="output", help=argparse.SUPPRESS)   # old spelling, kept for scripts
-    ap.add_argument("--duration", type=float, default=None, help="override duration_s, s (default: the scenario's)")
+    ap.add_argument("--duration", type=positive_float, default=None, help="override duration_s, s (default: the scenario's)")
     ap.add_argument("--imu-grade", default=None, help=f"override the stern IMU grade: {' | '.join(IMU_GRADES)} "
                     "(default: the scenario's)")
     ap.add_argument("--sensor-model", default=None, choices=SENSOR_MODELS,
