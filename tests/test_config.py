@@ -100,3 +100,14 @@ def test_can_ids_must_be_unique_against_the_protocol_table():
     with pytest.raises(ConfigError, match="ids.STERN_ATTITUDEX: no such message"):
         check_ids({"STERN_ATTITUDEX": 0x123}, protocol, "x.toml")
     assert check_ids({"STERN_ATTITUDE": 0x123}, protocol)["STERN_ATTITUDE"] == 0x123
+
+
+def test_a_file_saved_with_a_byte_order_mark_loads_as_without(tmp_path):
+    """Windows editors may start a UTF-8 file with a byte-order mark: not TOML, but not the
+    integrator's content either (before: "not valid TOML ... line 1, column 1")."""
+    from tools.configtool import load
+    text = "[alignment]\nlever_arm_m = [0.5, -20.0, 1.0]\n"
+    (tmp_path / "a.toml").write_text(text, encoding="utf-8")
+    (tmp_path / "b.toml").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    a, b = load(str(tmp_path / "a.toml")), load(str(tmp_path / "b.toml"))
+    assert a == b and a.alignment.lever_arm_m == [0.5, -20.0, 1.0]

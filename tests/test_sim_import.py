@@ -137,7 +137,8 @@ def _lines(path, text):
 
 @pytest.mark.parametrize("text,line,msg", [
     ("t,gx,gy,gz,ax,ay,az\n0.005,0,0,0,0,0,9.8\n0.010,0,0,x,0,0,9.8\n", 3, "'x' is not a number"),
-    ("t,gx,gy,gz,ax,ay,az\n0.005,0,0,0,0,0,9.8\n0.005,0,0,0,0,0,9.8\n", 3, "does not increase"),
+    ("t,gx,gy,gz,ax,ay,az\n0.005,0,0,0,0,0,9.8\n0.005,0,0,0,0,0,9.8\n", 3,
+     r"time 0\.005 s does not increase \(previous row 0\.005 s\)"),
     ("t,gx,gy,gz,ax,ay,az\n0.005,0,0,0,0,0,9.8\n0.010,0,0,0,0,9.8\n", 3, "6 fields, header has 7"),
     ("t,gx,gy,gz,ax,ay,az\n0.005,0,0,nan,0,0,9.8\n", 2, "not finite"),
     ("t,gx,gy,gz\n0.005,0,0,0\n", 1, "either gx"),
@@ -162,6 +163,19 @@ def test_bad_master_rows_name_the_line(tmp_path):
         read_master_csv(_lines(tmp_path / "m.csv", hdr.strip() + ",wx\n" + ok.strip() + ",0\n"))
     m = read_master_csv(_lines(tmp_path / "m.csv", hdr + "0.0,1,2,-3,0,8,0,31,122,5\n"))
     assert m.att[0, 2] == pytest.approx(357 * DEG)
+
+
+def test_a_spreadsheet_export_with_a_byte_order_mark_imports_as_without(tmp_path, run):
+    """A CSV saved by a spreadsheet starts with a UTF-8 byte-order mark; it is not part of the
+    first column's name (before: "missing column(s) ['t']")."""
+    _write_imu(tmp_path / "imu.csv", run)
+    _write_master(tmp_path / "master.csv", run)
+    for name in ("imu.csv", "master.csv"):
+        p = tmp_path / name
+        (tmp_path / f"bom_{name}").write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+    assert main([str(tmp_path / "imu.csv"), str(tmp_path / "master.csv"), "-o", str(tmp_path / "a.log")]) == 0
+    assert main([str(tmp_path / "bom_imu.csv"), str(tmp_path / "bom_master.csv"), "-o", str(tmp_path / "b.log")]) == 0
+    assert (tmp_path / "a.log").read_bytes() == (tmp_path / "b.log").read_bytes()
 
 
 def test_missing_file_is_a_clean_error(tmp_path):

@@ -87,7 +87,7 @@ def _read_table(path, required: tuple[str, ...], optional: tuple[str, ...] = ())
     """Header + numeric rows; returns (columns present, array, line numbers)."""
     path = Path(path)
     try:
-        fh = open(path, newline="")
+        fh = open(path, newline="", encoding="utf-8-sig")
     except OSError as e:
         raise ImportFormatError(path, 0, f"cannot open: {e.strerror}") from None
     with fh:
@@ -140,8 +140,8 @@ def _times(path, t: np.ndarray, lines: np.ndarray) -> np.ndarray:
     bad = np.flatnonzero(np.diff(t_us) <= 0)
     if len(bad):
         i = bad[0] + 1
-        raise ImportFormatError(path, int(lines[i]), f"time {t[i]!r} s does not increase "
-                                f"(previous row {t[i - 1]!r} s)")
+        raise ImportFormatError(path, int(lines[i]), f"time {float(t[i])!r} s does not increase "
+                                f"(previous row {float(t[i - 1])!r} s)")
     if t_us[0] < 0:
         raise ImportFormatError(path, int(lines[0]), "negative time")
     return t_us
@@ -150,7 +150,7 @@ def _times(path, t: np.ndarray, lines: np.ndarray) -> np.ndarray:
 def read_imu_csv(path) -> ImuRecord:
     path = Path(path)
     try:
-        with open(path, newline="") as fh:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
             first = next((r for r in csv.reader(fh) if r and r[0].strip() and
                           not r[0].lstrip().startswith("#")), [])
     except OSError as e:
