@@ -231,21 +231,31 @@ def _previous(key: np.ndarray) -> np.ndarray:
 class ChunkPlan:
     """One chunk's frames, fed to the firmware by :meth:`run` (see the module docstring)."""
 
-    def __init__(self, owner: ColumnInbound, ts, ids, ds, vals, kind, chain, c, k, size, si, m,
-                 prev_set, place) -> None:
+    # typed lists: the compiled build indexes them natively (untyped, every ts[i] and place[i]
+    # went through the generic item lookup, 5 % of a compiled replay)
+    def __init__(self, owner: ColumnInbound, ts: list[int], ids: list[int], ds: list[bytes], vals: list,
+                 kind: np.ndarray, chain: np.ndarray, c: list[int], k: list[int], size: list[int],
+                 si: list[int], m: list[int], prev_set: list[int], place: list[int]) -> None:
         self.o = owner
         self.fw = owner.fw
-        self.ts, self.ids, self.ds, self.vals = ts, ids, ds, vals
-        self.kind = kind.tolist()
-        self.events = np.flatnonzero(kind != 1).tolist()    # all but the plain frames, in order
-        self.chain = chain.tolist()
-        self.c, self.k, self.size, self.si, self.m = c, k, size, si, m
-        self.prev_set = prev_set
-        self.place = place
-        self.n = len(ts)
-        self.ev = 0                 # next entry of events
-        self.flushed = 0            # frames before this have their receive state written back
-        self.fast = self.fw._inbound._n_pending == 0
+        self.ts: list[int] = ts
+        self.ids: list[int] = ids
+        self.ds: list[bytes] = ds
+        self.vals: list = vals
+        self.kind: list[int] = kind.tolist()
+        self.events: list[int] = np.flatnonzero(kind != 1).tolist()    # all but the plain frames, in order
+        self.chain: list[int] = chain.tolist()
+        self.c: list[int] = c
+        self.k: list[int] = k
+        self.size: list[int] = size
+        self.si: list[int] = si
+        self.m: list[int] = m
+        self.prev_set: list[int] = prev_set
+        self.place: list[int] = place
+        self.n: int = len(ts)
+        self.ev: int = 0                 # next entry of events
+        self.flushed: int = 0            # frames before this have their receive state written back
+        self.fast: bool = self.fw._inbound._n_pending == 0
         # the receive state the chunk's sequence implies, kept while frames go through on_frame
         self.raw: tuple = self._state()
 
