@@ -54,10 +54,15 @@ from .state_blocks import BLOCKS
 OUTLIER_SIGMA = 6.0         # a turn-on estimate this many class sigmas from zero ...
 SIGNIFICANCE = 3.0          # ... and this many of the filter's own sd: the filter is sure of it
 HOLD_US = 5_000_000         # ... for this long (a manoeuvre moves an estimate for a few seconds)
-# the SensorErrors fields that are the IMU's own turn-on errors (lever arm, mounting and delay are
-# the installation's, not the class's)
-IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "accel_rotation",
-                    "gyro_gsens")
+# the SensorErrors fields that are the IMU's own turn-on errors and are evidence about its class
+# (lever arm, mounting and delay are the installation's, not the class's). Not the gyros'
+# g-sensitivity: its only signal is the sideways specific force at the roll period, which is where
+# a hull's wave-driven bending lives too. Under bending a quarter period behind the roll (9/13.5/4.5
+# arcmin) it reached 6.3 class sigmas on genuine ADIS16470 units and overruled their grade in 4 of
+# 4 runs: heading 0.16-0.49 deg RMS on the wide prior, against 0.04-0.14 deg on their own
+# (docs/consistency.md, phase 23). The quiet uncalibrated parts are caught by their gyro biases and
+# misalignments (phases 15 and 17), never by it.
+IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "accel_rotation")
 _IMU_BLOCKS = tuple(b for b in BLOCKS if b.param in IMU_ERROR_PARAMS)
 # the misalignment elements of the error model, per SensorErrors field: the symmetric off-diagonal
 # terms of each triad's scale/misalignment matrix and the accelerometer triad's rotation against

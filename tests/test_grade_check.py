@@ -190,3 +190,31 @@ def test_the_misalignment_evidence_counts_only_while_the_filter_agrees_with_the_
     gc, bias = GradeCheck(), engine(replace(SensorErrors(), gyro_bias=(0.0, 0.0, 9.0 * imu.gyro_bias_sigma)), imu=imu)
     assert gc.step(0, bias, agrees=False) is None
     assert gc.step(HOLD_US, bias, agrees=False) is not None
+
+
+@pytest.mark.slow
+@pytest.mark.interpreted_only      # patches the module's list of evidence for the run with g-sensitivity
+def test_wave_bending_does_not_overrule_a_genuine_unit_through_its_g_sensitivity(tmp_path, monkeypatch):
+    """A genuine ADIS16470 on a hull bending with the waves, a quarter period behind the roll
+    (9/13.5/4.5 arcmin): the g-sensitivity states take the bending (their only signal is the
+    sideways specific force at the roll period) and are no evidence about the class
+    (docs/consistency.md, phase 23)."""
+    from independent_case import record, replay_in_process, scored_frames
+
+    rec = record(tmp_path / "wave", 3, "adis16470", 170.0, flexure_wave_arcmin=(9.0, 13.5, 4.5))
+    frames, fw = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, 60.0)
+    inside = np.mean(np.abs(err) <= 3.0 * sig, axis=0)
+    rms = np.sqrt(np.mean(err ** 2, axis=0))
+    assert fw.grade_id.grade == "adis16470" and fw.grade_id.rejected is None
+    assert valid > 0.9 and np.all(inside >= 0.99), inside
+    assert rms[2] < 0.1, rms
+
+    # with the g-sensitivity counted: overruled at ~140 s, the wide prior's heading several times worse
+    monkeypatch.setattr(grade_check, "_IMU_BLOCKS", grade_check._IMU_BLOCKS + tuple(
+        b for b in grade_check.BLOCKS if b.param == "gyro_gsens"))
+    frames, fw = replay_in_process(rec)
+    err, sig, _ = scored_frames(rec, frames, 60.0)
+    assert fw.grade_id.rejected == "adis16470"
+    assert any("overruled: gyro_gsens" in text for _, text in fw.events)
+    assert np.sqrt(np.mean(err[:, 2] ** 2)) > 3 * rms[2]
