@@ -790,7 +790,7 @@ def consistency_main(argv: list[str]) -> int:
     if args.sensor_model:
         spec.sensor_model = args.sensor_model
     try:
-        check_matrix(spec.scenarios, spec.grades, args.seeds if args.seeds is not None else len(spec.seeds),
+        check_matrix(spec.scenarios, spec.grades, len(spec.seeds),
                      spec.duration_s, spec.converge_s, spec.jobs)
         from tools.sim.scenarios import get_scenario
         for s in spec.scenarios:

@@ -108,7 +108,7 @@ def _accuracy(argv: list[str]) -> int:
     if args.converge is not None:
         spec.converge_s = args.converge
     try:
-        acc.check_matrix(spec.scenarios, spec.grades, args.seeds if args.seeds is not None else len(spec.seeds),
+        acc.check_matrix(spec.scenarios, spec.grades, len(spec.seeds),
                          spec.duration_s, spec.converge_s, spec.jobs)
     except ValueError as exc:
         ap.error(str(exc))
