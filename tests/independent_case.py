@@ -46,7 +46,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
            mounting_deg: tuple | None = None, vibration: tuple = (),
            master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None,
            flexure_scale: float | tuple = 1.0, flexure_wave_arcmin: tuple = (0.0, 0.0, 0.0),
-           flexure_wave_lag_deg: float = 90.0, motion_periods_s: tuple | None = None) -> Recording:
+           flexure_wave_lag_deg: float = 90.0, motion_periods_s: tuple | None = None,
+           turn: tuple | None = None) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
@@ -61,7 +62,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     ``flexure_wave_arcmin``: wave-driven bending on top, a sinusoid per axis at the period of the
     motion driving it (x pitch, y roll, z yaw), ``flexure_wave_lag_deg`` behind it
     (nav_scenario.Scenario.flex_wave); ``motion_periods_s``: the (roll, pitch) periods in s
-    (None: the scenario's 9 and 6 s)."""
+    (None: the scenario's 9 and 6 s); ``turn``: a course change (degrees, start s, duration s),
+    nav_scenario.Scenario.turn (None: a straight course)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -72,7 +74,9 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
                   flex_wave_lag_deg=flexure_wave_lag_deg,
                   **({} if mounting_deg is None else {"mounting": tuple(m * DEG for m in mounting_deg)}),
                   **({} if motion_periods_s is None else dict(zip(("roll_period", "pitch_period"),
-                                                                   motion_periods_s))))
+                                                                   motion_periods_s))),
+                  **({} if turn is None else dict(turn=turn[0] * DEG, turn_start=turn[1],
+                                                  turn_duration=turn[2])))
     tr = Truth(sc)
     rng = np.random.default_rng([seed, 4242])
     dt = 1.0 / imu_hz
@@ -188,6 +192,14 @@ def scored(rec: Recording, out_log: Path, converge_s: float):
 
 def scored_frames(rec: Recording, frames, converge_s: float):
     """:func:`scored` of the unit's frames (objects with ``t_us``, ``can_id``, ``data``)."""
+    tov, e, sig, valid = series(rec, frames)
+    use = valid & (tov > converge_s)
+    return e[use], sig[use], float(valid.mean())
+
+
+def series(rec: Recording, frames):
+    """Every output of the unit's frames: (time of validity (N,) s, error (N,3) deg, reported
+    sigma (N,3) deg, ATT_VALID (N,)), the error against the truth at the time of validity."""
     from firmware_py.codec import Codec
     from tools.evaluate import attitude_errors
     from tools.listen import Receiver
@@ -204,5 +216,4 @@ def scored_frames(rec: Recording, frames, converge_s: float):
     t_acc = np.array([t for t, _ in rx.accuracy]) / 1e6
     sg = np.degrees([(a.roll_sigma, a.pitch_sigma, a.heading_sigma) for _, a in rx.accuracy])
     sig = np.stack([np.interp(tov, t_acc, sg[:, i]) for i in range(3)], axis=1)
-    use = valid & (tov > converge_s)
-    return e[use], sig[use], float(valid.mean())
+    return tov, e, sig, valid

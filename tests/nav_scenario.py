@@ -59,6 +59,12 @@ class Scenario:
     lat: float = 45 * DEG
     lon: float = 10 * DEG
     seed: int = 1
+    # a course change: the heading and the velocity's direction turn by ``turn`` rad, starting at
+    # ``turn_start`` s, over ``turn_duration`` s (a half-cosine ramp: the rate of turn rises and
+    # falls smoothly, peak turn * pi / (2 duration)); the yaw oscillation rides on top
+    turn: float = 0.0
+    turn_start: float = 0.0
+    turn_duration: float = 60.0
 
     def motion(self):
         om = lambda p: 2 * math.pi / p
@@ -72,10 +78,24 @@ class Scenario:
         return roll, pitch, yaw, heave
 
 
+class CourseChange:
+    """The heading offset of :attr:`Scenario.turn` at times t (rad)."""
+
+    def __init__(self, turn: float, start: float, duration: float):
+        self.turn, self.start, self.duration = turn, start, duration
+
+    def __call__(self, t):
+        u = np.clip((np.asarray(t, dtype=float) - self.start) / self.duration, 0.0, 1.0)
+        return self.turn * 0.5 * (1.0 - np.cos(math.pi * u))
+
+
 class Truth:
     def __init__(self, sc: Scenario):
         self.sc = sc
-        self.roll, self.pitch, self.yaw, self.heave = sc.motion()
+        self.roll, self.pitch, yaw, self.heave = sc.motion()
+        # no turn: the closed-form yaw itself (so the recordings without one stay the same)
+        self.course = CourseChange(sc.turn, sc.turn_start, sc.turn_duration) if sc.turn else None
+        self.yaw = yaw if self.course is None else (lambda t: yaw(t) + self.course(t))
         self.c_mount = att.euler_to_dcm(*sc.mounting)
         self.r = np.array(sc.lever, dtype=float)
         self._flex = (self._flex_path(sc) if any(sc.flex_sigma) or any(sc.flex_static)
@@ -114,8 +134,12 @@ class Truth:
     def v_m(self, t):
         t = np.asarray(t, dtype=float)
         h = self.sc.heading0
-        ve = np.full(t.shape, self.sc.speed * math.sin(h))
-        vn = np.full(t.shape, self.sc.speed * math.cos(h))
+        if self.course is not None:     # the velocity follows the course, not the yaw oscillation
+            h = h + self.course(t)
+            ve, vn = self.sc.speed * np.sin(h), self.sc.speed * np.cos(h)
+        else:
+            ve = np.full(t.shape, self.sc.speed * math.sin(h))
+            vn = np.full(t.shape, self.sc.speed * math.cos(h))
         return np.stack([ve, vn, self.heave(t, 1)], axis=-1)
 
     def flex(self, t):

@@ -276,3 +276,37 @@ def test_the_increment_check_is_quiet_on_a_hull_the_model_describes(tmp_path, mo
         _, sig, _ = scored_frames(rec, frames, 20.0)
         tenth = (0.1 * np.radians(np.median(sig, axis=0).min())) ** 2
         assert late and all(f == 1.0 and d < tenth for f, d in late), (grade, max(late), tenth)
+
+
+@pytest.mark.interpreted_only      # runs the integrity judgement without its case-rotation term too
+def test_a_turn_lays_bare_the_triads_turn_and_the_sigma_still_covers_it(tmp_path, monkeypatch):
+    """A 90 deg course change (80-140 s, 2.4 deg/s at its peak), ADIS16465 seed 12. Turned, the
+    accelerometer biases separate from the tilt: the roll/pitch sigma falls by a third (0.062 ->
+    0.042 deg) while the pitch error grows to 0.09 deg, the gyro triad's turn against the case
+    that no measurement sees (+0.08 deg about x for this unit). Only the consider term for that
+    turn (firmware_py/consistency.case_rotation_variance) is left to cover it once the tilt's
+    consider term has shrunk with the bias variance: without it, 31.8 % of the pitch outputs are
+    inside 3 sigma; on the straight course the same unit is 100 % inside either way
+    (docs/consistency.md, phase 25)."""
+    import types
+
+    from firmware_py import consistency, integrity
+    from independent_case import replay_in_process, series
+
+    rec = record(tmp_path / "turn", 12, "adis16465", 180.0, turn=(90.0, 80.0, 60.0))
+
+    def run():
+        tov, e, sig, valid = series(rec, replay_in_process(rec)[0])
+        use = valid & (tov > CONVERGE_S)
+        inside = np.mean(np.abs(e[use]) <= 3.0 * sig[use], axis=0)
+        return inside, sig[(tov > 70.0) & (tov < 80.0)].mean(axis=0), sig[tov > 150.0].mean(axis=0), e[tov > 150.0]
+
+    inside, before, after, e_after = run()
+    assert np.all(inside >= 0.99)                                       # 100 % each
+    assert np.all(after[:2] < 0.8 * before[:2])                         # 0.042 against 0.062
+    assert np.mean(np.abs(e_after[:, 1])) > 1.5 * after[1]              # 0.090 deg at 0.042
+
+    monkeypatch.setattr(integrity, "consistency", types.SimpleNamespace(
+        **{**vars(consistency), "case_rotation_variance": lambda sigma: 0.0}))
+    inside0, _, _, _ = run()
+    assert inside0[1] < 0.5                                             # 31.8 %
