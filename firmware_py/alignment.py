@@ -104,6 +104,9 @@ def _fin3(v) -> bool:
 # a restart on a learned flexure level starts the learned mounting with this many of the level's
 # sigmas (the largest axis) as its prior: how far the bending can have pushed it
 MOUNT_REACH = 3.0
+# an IMU interval this many times the one before it means samples were lost (a 200 Hz stream's
+# jitter stays under 1.2)
+LOST_SAMPLES_RATIO = 1.5
 
 
 class TransferAlignment:
@@ -206,6 +209,7 @@ class TransferAlignment:
         self._offered_tov = int(master.tov_us)
         self._m_dt_us = self._period_us
         self._w = qrot_t(e.q_ms, w_m)                 # stern body rate, until the IMU speaks
+        self._f: tuple[float, float, float] | None = None   # the last sample's body specific force
         self.hist = SternHistory(self.cfg.history)
         self._wsum = [0.0, 0.0, 0.0]
         self._cum_prev: tuple | None = None
@@ -308,14 +312,30 @@ class TransferAlignment:
             return
         if dt > 0.1:          # a gap: the previous increment no longer describes the motion
             nav.reset_history()
-        nav.update(wx * dt, wy * dt, wz * dt, fx * dt, fy * dt, fz * dt, dt)
+        pf = self._f
+        if pf is not None and dt > LOST_SAMPLES_RATIO * self._dt_imu:
+            # samples were lost: the new one is the mean over its own interval only. The lost
+            # stretch before it is bridged by the mean of the samples on either side: the new
+            # sample alone is off by about half the angular acceleration times the gap squared
+            # (0.3 deg over 0.5 s on a ship rolling 5 deg at 9 s), the trapezoid by a sixth of it
+            # times the gap (docs/consistency.md, phase 25)
+            d0 = self._dt_imu
+            dl = 0.5 * (dt - d0)
+            pw = self._w
+            gx, gy, gz = wx * d0 + (wx + pw[0]) * dl, wy * d0 + (wy + pw[1]) * dl, wz * d0 + (wz + pw[2]) * dl
+            nav.update(gx, gy, gz, fx * d0 + (fx + pf[0]) * dl, fy * d0 + (fy + pf[1]) * dl,
+                       fz * d0 + (fz + pf[2]) * dl, dt)
+        else:
+            gx, gy, gz = wx * dt, wy * dt, wz * dt
+            nav.update(gx, gy, gz, fx * dt, fy * dt, fz * dt, dt)
         self._t_imu = t_us
         self._dt_imu = dt
         self._w = w = (wx, wy, wz)
+        self._f = (fx, fy, fz)
         ws = self._wsum                      # cumulative: means over any interval by differences
-        ws[0] += wx * dt
-        ws[1] += wy * dt
-        ws[2] += wz * dt
+        ws[0] += gx
+        ws[1] += gy
+        ws[2] += gz
         fs = nav.fn_sum
         # SternHistory.push, inlined: this runs for every IMU sample
         h = self.hist

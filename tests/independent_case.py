@@ -47,7 +47,7 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
            master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None,
            flexure_scale: float | tuple = 1.0, flexure_wave_arcmin: tuple = (0.0, 0.0, 0.0),
            flexure_wave_lag_deg: float = 90.0, motion_periods_s: tuple | None = None,
-           turn: tuple | None = None) -> Recording:
+           turn: tuple | None = None, imu_gap_s: tuple | None = None) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
@@ -63,7 +63,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     motion driving it (x pitch, y roll, z yaw), ``flexure_wave_lag_deg`` behind it
     (nav_scenario.Scenario.flex_wave); ``motion_periods_s``: the (roll, pitch) periods in s
     (None: the scenario's 9 and 6 s); ``turn``: a course change (degrees, start s, duration s),
-    nav_scenario.Scenario.turn (None: a straight course)."""
+    nav_scenario.Scenario.turn (None: a straight course); ``imu_gap_s``: (start, end) s, the IMU
+    rows in between left out (samples lost on the bus)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -105,6 +106,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     with open(d / "imu.csv", "w") as fh:
         fh.write("t,dthx,dthy,dthz,dvx,dvy,dvz\n" if increments else "t,gx,gy,gz,ax,ay,az\n")
         for i in range(len(t)):
+            if imu_gap_s is not None and imu_gap_s[0] <= t[i] < imu_gap_s[1]:
+                continue
             fh.write("%.6f,%.9e,%.9e,%.9e,%.9e,%.9e,%.9e\n" % (t[i], *(gyro[i] * k), *(acc[i] * k)))
     tm = np.arange(0, int(duration_s * master_hz) + 1) / master_hz
     c = tr.c_nm(tm)

@@ -310,3 +310,28 @@ def test_a_turn_lays_bare_the_triads_turn_and_the_sigma_still_covers_it(tmp_path
         **{**vars(consistency), "case_rotation_variance": lambda sigma: 0.0}))
     inside0, _, _, _ = run()
     assert inside0[1] < 0.5                                             # 31.8 %
+
+
+@pytest.mark.interpreted_only      # runs the strapdown without its bridge over lost samples too
+def test_half_a_second_of_lost_imu_samples_is_bridged_not_taken_as_one_sample(tmp_path, monkeypatch):
+    """0.5 s of IMU samples lost at 90 s (ADIS16465 seed 2, roll 5 deg at 9 s). The first sample
+    after the gap is the mean over its own 5 ms only; integrated over the whole 0.5 s it turns the
+    stern by about half the angular acceleration times the gap squared, and the filter then
+    spends a minute taking that back: pitch up to 0.27 deg off (RMS after the gap 0.095/0.085/
+    0.028 deg against 0.032/0.011/0.038 before it). Bridged by the mean of the samples on either
+    side (firmware_py/alignment.LOST_SAMPLES_RATIO), the error after the gap stays at its level
+    before it (at most 0.05 deg; docs/consistency.md, phase 25)."""
+    from firmware_py import alignment
+    from independent_case import replay_in_process, series
+
+    rec = record(tmp_path / "gap", 2, "adis16465", 150.0, imu_gap_s=(90.0, 90.5))
+
+    def after_the_gap():
+        tov, e, sig, valid = series(rec, replay_in_process(rec)[0])
+        a = valid & (tov > 91.0)
+        assert np.all(np.mean(np.abs(e[a]) <= 3.0 * sig[a], axis=0) >= 0.99)
+        return np.abs(e[a]).max(axis=0)
+
+    assert np.all(after_the_gap() < 0.1)                                # 0.050/0.023/0.053
+    monkeypatch.setattr(alignment, "LOST_SAMPLES_RATIO", float("inf"))
+    assert after_the_gap()[1] > 0.2                                     # 0.27 deg
