@@ -47,7 +47,12 @@ from .status_flags import StatusFlags
 US = 1_000_000
 DEG = math.pi / 180.0
 MAX_EVENTS = 1000
-IMU_RESTART_GAP_US = 1_000_000  # an IMU gap this long: the strapdown cannot bridge it, re-align
+# an IMU gap this long: the strapdown cannot bridge it, re-align. Shorter gaps are bridged by the
+# mean of the samples on either side (firmware_py/alignment.py, LOST_SAMPLES_RATIO), whose error
+# grows with the gap cubed: on a ship rolling 5 deg at 9 s the two cost the same near 0.6 s, and
+# after 0.9 s lost the restart is better (ADIS16470 roll 0.135 -> 0.060 deg; docs/consistency.md,
+# phase 25)
+IMU_RESTART_GAP_US = 600_000
 # a stern attitude this far from master x mounting, for this long, is no longer an error the
 # filter can correct (its gate rejects every attitude update): align again on the master, which
 # is the reference by design. Far beyond any mounting error or the faulty-master steps the gate
