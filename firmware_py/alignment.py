@@ -317,8 +317,8 @@ class TransferAlignment:
             # samples were lost: the new one is the mean over its own interval only. The lost
             # stretch before it is bridged by the mean of the samples on either side: the new
             # sample alone is off by about half the angular acceleration times the gap squared
-            # (0.3 deg over 0.5 s on a ship rolling 5 deg at 9 s), the trapezoid by a sixth of it
-            # times the gap (docs/consistency.md, phase 25)
+            # (0.3 deg over 0.5 s on a ship rolling 5 deg at 9 s), the trapezoid by that times
+            # gap x 2 pi / period / 6 (0.06 there; docs/consistency.md, phase 25)
             d0 = self._dt_imu
             dl = 0.5 * (dt - d0)
             pw = self._w
