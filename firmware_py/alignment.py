@@ -104,8 +104,8 @@ def _fin3(v) -> bool:
 # a restart on a learned flexure level starts the learned mounting with this many of the level's
 # sigmas (the largest axis) as its prior: how far the bending can have pushed it
 MOUNT_REACH = 3.0
-# an IMU interval this many times the one before it means samples were lost (a 200 Hz stream's
-# jitter stays under 1.2)
+# an IMU interval this many times the one before it means samples were lost (time stamps
+# jittered by +-0.2 ms at 200 Hz give at most 1.17; docs/consistency.md, phase 25)
 LOST_SAMPLES_RATIO = 1.5
 
 
