@@ -5,7 +5,7 @@
 # modules and the codec's generated packers stay interpreted (BENCHMARKS.md, "Compiled build").
 COMPILED_MODULES = (
     "alignment", "codec", "e2e", "earth", "imu_gate", "inbound", "inbound_columns", "integrity", "judgement", "loop",
-    "loop_stats", "measurements", "modes", "output_schedule", "quat", "reanchor", "sensor_errors",
+    "loop_stats", "master_age", "measurements", "modes", "output_schedule", "quat", "reanchor", "sensor_errors",
     "ship_time", "status_flags", "stern_history", "strapdown", "thermal",
 )
 

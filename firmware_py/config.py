@@ -58,6 +58,7 @@ RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("thresholds", "imu_timeout_periods"): (1.0, 1000.0),
     ("thresholds", "max_master_age_s"): (0.01, 10.0),
     ("thresholds", "max_future_s"): (0.001, 1.0),
+    ("thresholds", "max_master_age_drift_s"): (0.0005, 1.0),
     ("thresholds", "coast_max_s"): (1.0, 86_400.0),
     ("thresholds", "max_attitude_sigma_deg"): (0.01, 90.0),
     ("thresholds", "degraded_sigma_deg"): (0.001, 90.0),
@@ -186,6 +187,10 @@ class ThresholdsSection:
     imu_timeout_periods: float = 10.0             # FAULT after this many missed IMU periods
     max_master_age_s: float = 0.5                 # master data older than this on arrival: stale
     max_future_s: float = 0.05                    # time of validity this far ahead of the clock: rejected
+    # the master's age on arrival this far from where it started: the bow and stern time bases
+    # part (firmware_py/master_age.py); STATUS_TIME_INVALID while it lasts. 5 ms is 0.025 deg at
+    # a 5 deg/s roll, half the best sigma the unit reports, and far beyond a CAN bus's floor jitter
+    max_master_age_drift_s: float = 0.005
     coast_max_s: float = 600.0                    # beyond this in COASTING the attitude is flagged invalid
     max_attitude_sigma_deg: float = 2.0           # ATT_VALID is cleared above this 1-sigma
     degraded_sigma_deg: float = 0.2               # a channel is DEGRADED above this 1-sigma (v1.1)

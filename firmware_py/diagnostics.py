@@ -13,9 +13,11 @@ from .frames import Diagnostics, DiagSigma
 from .observability import REPORTED, BlockUncertainty
 
 
-def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alignment_section) -> Diagnostics:
+def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alignment_section,
+                      master_age_drift: float = 0.0) -> Diagnostics:
     """``e``: the engine's estimates (None before an alignment started: the configured values);
-    ``stats``/``health``: FirmwareStats and LoopHealth."""
+    ``stats``/``health``: FirmwareStats and LoopHealth; ``master_age_drift``: s
+    (firmware_py/master_age.py)."""
     errors = dict(stats.frame_errors)
     zero3 = (0.0, 0.0, 0.0)
     h = health
@@ -25,7 +27,7 @@ def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alig
                            r_ratio_vel=1.0, r_ratio_att=1.0, rejected_updates=stats.rejected_updates,
                            overruns=h.overruns, late_ticks=h.late_ticks, loop_load=h.loop_load,
                            max_tick_time=h.max_tick_time, time_delay=0.0, frame_errors=errors,
-                           lost_frames=lost_frames)
+                           lost_frames=lost_frames, master_age_drift=master_age_drift)
     return Diagnostics(gyro_bias=_finite3(e.gyro_bias), accel_bias=_finite3(e.accel_bias),
                        lever_arm=_finite3(e.lever_arm),
                        mounting=_finite3(math.remainder(a, 2.0 * math.pi) for a in e.mounting),  # small angles: [-pi, pi]
@@ -34,7 +36,7 @@ def build_diagnostics(e: Estimates | None, stats, health, lost_frames: int, alig
                        rejected_updates=e.rejected_updates,
                        overruns=h.overruns, late_ticks=h.late_ticks, loop_load=h.loop_load,
                        max_tick_time=h.max_tick_time, time_delay=_finite(e.delay), frame_errors=errors,
-                       lost_frames=lost_frames)
+                       lost_frames=lost_frames, master_age_drift=master_age_drift)
 
 
 def build_diag_sigma(u: dict[str, BlockUncertainty] | None) -> DiagSigma:

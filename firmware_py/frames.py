@@ -158,6 +158,7 @@ class Diagnostics:
     time_delay: float = 0.0                             # s, estimated master-to-stern data delay
     frame_errors: dict[Reject, int] = field(default_factory=_no_errors)
     lost_frames: int = 0                                # frames lost (alive counter skips), cumulative
+    master_age_drift: float = 0.0                       # s, the master's age on arrival since its reference (v1.1)
 
 
 @dataclass(slots=True)

@@ -37,6 +37,7 @@ from .imu_gate import ImuGate
 from .judgement import EstimateJudge
 from .learned_calibration import LearnedCalibration
 from .loop_stats import FirmwareStats, LoopHealth
+from .master_age import MasterAgeMonitor
 from .modes import ModeMachine
 from .output_schedule import OutputScheduler
 from .quat import euler2q, q2euler
@@ -106,6 +107,9 @@ class Firmware:
         # 1 s of IMU data all "in the future" (or all in the past): the IMU's time base jumped
         self._imu_relearn = int(rates.imu_hz)
         self.time = ShipTimeBase(self._max_future_us, self._imu_relearn)
+        # the master's age on arrival: a time base drifting apart (firmware_py/master_age.py)
+        self.master_age = MasterAgeMonitor(int(th.max_master_age_drift_s * US))
+        self._age_beyond = False
         self._clock_us = 0
         self._overruns_seen = 0
         self._last_fault_count = 0
@@ -237,6 +241,27 @@ class Firmware:
         # our own outputs echoed back, or other data sets: not for us
         return []
 
+    def _reset_master_age(self) -> None:
+        """Ship time was learned again: the ages before belong to another offset."""
+        self.master_age.reset()
+        self._age_beyond = False
+
+    def _watch_master_age(self, now_us: int, ship_now: int, tov_us: int) -> None:
+        """The master's age on arrival, every set, also those about to be rejected as stale or
+        from the future: a drifting time base ends there."""
+        mon = self.master_age
+        mon.on_master(ship_now, tov_us)
+        beyond = mon.beyond
+        if beyond != self._age_beyond:
+            self._age_beyond = beyond
+            rate = mon.rate_ppm
+            drift = mon.drift_us if mon.drift_us is not None else 0
+            how = f"{drift / 1000.0:+.1f} ms since the reference" + (
+                "" if rate is None else f", {rate:+.0f} ppm")
+            self._event(now_us, ("master's age on arrival drifts: the bow and stern time bases "
+                                 f"part ({how}); TIME_INVALID set") if beyond else
+                        f"master's age on arrival back within the limit ({how}); TIME_INVALID clear")
+
     def _on_tick(self, now_us: int) -> list[tuple[int, bytes]]:
         out: list[tuple[int, bytes]] = []
         self._check_timeouts(now_us)
@@ -279,6 +304,7 @@ class Firmware:
             self._count(Reject.TIME)
             if verdict is TimeVerdict.RELEARNED:
                 self._event(now_us, "IMU time base jumped: ship-time offset learned again")
+                self._reset_master_age()
             return []
         if last is not None and s.tov_us <= last.tov_us:
             # duplicated or reordered: the strapdown cannot integrate backwards
@@ -288,6 +314,7 @@ class Firmware:
                 # a second of samples all in the past: the IMU's time base was reset, follow it
                 self._imu_back_rejects = 0
                 self.time.follow(now_us, s.tov_us)
+                self._reset_master_age()
                 self._last_imu = None
                 self._last_master = None
                 self._restart_alignment(now_us, "IMU time base jumped back")
@@ -340,6 +367,8 @@ class Firmware:
 
     def _on_master(self, now_us: int, m: MasterNav) -> None:
         ship_now = self.time.now(now_us)
+        if self.time.valid:     # before the IMU taught the offset, ship time is the host clock
+            self._watch_master_age(now_us, ship_now, m.tov_us)
         if m.tov_us > ship_now + self._max_future_us:
             self._count(Reject.TIME)
             return
@@ -508,7 +537,7 @@ class Firmware:
         if self.health.overruns != self._overruns_seen:
             self._overruns_seen = self.health.overruns
             self.flags.mark(SternStatus.OVERRUN, now_us)
-        if not self.time.valid:
+        if not self.time.valid or self._age_beyond:
             st |= _TIME_INVALID
         if self.cal.warm_start:
             st |= _WARM_START
@@ -567,4 +596,10 @@ class Firmware:
 
     def _diagnostics(self) -> Diagnostics:
         return build_diagnostics(self.ta.estimates() if self.ta is not None else None, self.stats,
-                                 self.health, self.codec.stats.lost_total, self.cfg.alignment)
+                                 self.health, self.codec.stats.lost_total, self.cfg.alignment,
+                                 self._master_age_drift())
+
+    def _master_age_drift(self) -> float:
+        """DIAG_FRAME_ERRORS_B.MASTER_AGE_DRIFT, s: 0 until a reference exists."""
+        d = self.master_age.drift_us
+        return 0.0 if d is None else d * 1e-6

@@ -95,7 +95,7 @@ ENCODE: dict[str, dict] = {
                         "MAX_TICK_TIME": "o.max_tick_time", "TIME_DELAY": "o.time_delay"},
         "DIAG_FRAME_ERRORS_A": {f"ERR_{r.name}": f"err.get(Reject.{r.name}, 0)" for r in ERRORS_A},
         "DIAG_FRAME_ERRORS_B": {**{f"ERR_{r.name}": f"err.get(Reject.{r.name}, 0)" for r in ERRORS_B},
-                                "ERR_LOST": "o.lost_frames"},
+                                "ERR_LOST": "o.lost_frames", "MASTER_AGE_DRIFT": "o.master_age_drift"},
     },
     # protocol v1.1: a set of its own, so a v1.0 log's DIAG sets still complete
     "DIAG_SIGMA": {
@@ -127,7 +127,7 @@ BUILD: dict[str, str] = {
             "(LEVER_ARM_X, LEVER_ARM_Y, LEVER_ARM_Z), (MOUNT_ROLL, MOUNT_PITCH, MOUNT_HEADING), "
             "NIS_VEL, NIS_ATT, 10.0 ** (R_RATIO_VEL_DB / 10.0), 10.0 ** (R_RATIO_ATT_DB / 10.0), "
             "REJECTED_UPDATES, OVERRUNS, LATE_TICKS, LOOP_LOAD, MAX_TICK_TIME, TIME_DELAY, {"
-            + ", ".join(f"Reject.{r.name}: ERR_{r.name}" for r in ERRORS_A + ERRORS_B) + "}, ERR_LOST)",
+            + ", ".join(f"Reject.{r.name}: ERR_{r.name}" for r in ERRORS_A + ERRORS_B) + "}, ERR_LOST, MASTER_AGE_DRIFT)",
     "DIAG_SIGMA": "DiagSigma((GYRO_BIAS_SIGMA_X, GYRO_BIAS_SIGMA_Y, GYRO_BIAS_SIGMA_Z), "
                   "(ACC_BIAS_SIGMA_X, ACC_BIAS_SIGMA_Y, ACC_BIAS_SIGMA_Z), "
                   "(LEVER_ARM_SIGMA_X, LEVER_ARM_SIGMA_Y, LEVER_ARM_SIGMA_Z), "

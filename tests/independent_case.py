@@ -38,6 +38,7 @@ class Recording:
     bus_log: Path
     config: Path
     case_rotation_deg: np.ndarray   # (roll, pitch, heading) error the gyro triad's turn makes
+    master_clock_ppm: float = 0.0   # the master's stamps run this fast against the shared time base
 
 
 def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitch_deg=2.0, yaw_deg=1.0,
@@ -47,7 +48,8 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
            master_error_deg: tuple = (0.0, 0.0, 0.0), master_sigma_deg: tuple | None = None,
            flexure_scale: float | tuple = 1.0, flexure_wave_arcmin: tuple = (0.0, 0.0, 0.0),
            flexure_wave_lag_deg: float = 90.0, motion_periods_s: tuple | None = None,
-           turn: tuple | None = None, imu_gap_s: tuple | None = None) -> Recording:
+           turn: tuple | None = None, imu_gap_s: tuple | None = None,
+           master_clock_ppm: float = 0.0) -> Recording:
     """Write ``imu.csv`` (rates, or with ``increments`` angle and velocity increments),
     ``master.csv`` and ``config.toml`` (the tape-measured lever arm) into ``d``; the sensor
     errors are drawn from ``imu``'s figures (default: the ``grade`` preset's); ``mounting_deg``:
@@ -64,7 +66,10 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
     (nav_scenario.Scenario.flex_wave); ``motion_periods_s``: the (roll, pitch) periods in s
     (None: the scenario's 9 and 6 s); ``turn``: a course change (degrees, start s, duration s),
     nav_scenario.Scenario.turn (None: a straight course); ``imu_gap_s``: (start, end) s, the IMU
-    rows in between left out (samples lost on the bus)."""
+    rows in between left out (samples lost on the bus); ``master_clock_ppm``: the master's clock
+    runs this much fast (ppm) against the shared time base that the IMU keeps, so its stamps
+    (MASTER.csv's t) walk away from the instants they describe while its sets still arrive on
+    time (:func:`imported` moves their arrivals back)."""
     imu = imu if imu is not None else getattr(ImuNoise, grade)()     # the figures the draws use
     sc = Scenario(duration=duration_s + 2.0, roll_amp=roll_deg * DEG, pitch_amp=pitch_deg * DEG,
                   yaw_amp=yaw_deg * DEG, heave_amp=heave_m, speed=speed, imu=imu, seed=seed,
@@ -126,13 +131,14 @@ def record(d: Path, seed: int, grade: str, duration_s: float, roll_deg=5.0, pitc
         for i in range(len(tm)):
             e = rng.normal(0.0, MASTER_ATT_SIGMA, 3) + slow
             fh.write("%.6f,%.8f,%.8f,%.8f,%.5f,%.5f,%.5f,%.9f,%.9f,%.3f,%.9e,%.9e,%.9e" % (
-                tm[i], math.degrees(roll[i] + e[0]), math.degrees(pitch[i] + e[1]),
+                tm[i] * (1.0 + master_clock_ppm * 1e-6), math.degrees(roll[i] + e[0]), math.degrees(pitch[i] + e[1]),
                 math.degrees(heading[i] + e[2]) % 360.0, *(v[i] + rng.normal(0.0, MASTER_VEL_SIGMA, 3)),
                 lat[i], lon[i], h[i], *w_m[i]) + sig_vals + "\n")
     tape = np.array(sc.lever) + rng.normal(0.0, TAPE_SIGMA_M, 3)
     (d / "config.toml").write_text("[alignment]\nlever_arm_m = [%.3f, %.3f, %.3f]\n" % tuple(tape))
     a = 0.5 * (mg - mg.T)       # the triad turned by -a against the case (bench.sigma_budget)
-    return Recording(tr, d / "bus.log", d / "config.toml", np.degrees([-a[0, 2], -a[2, 1], a[1, 0]]))
+    return Recording(tr, d / "bus.log", d / "config.toml", np.degrees([-a[0, 2], -a[2, 1], a[1, 0]]),
+                     master_clock_ppm)
 
 
 def quiet_uncalibrated(noise_grade: str) -> ImuNoise:
@@ -165,7 +171,26 @@ def imported(rec: Recording, master_latency_us: int = 10_000) -> Path:
     d = rec.bus_log.parent
     shipatt("import", str(d / "imu.csv"), str(d / "master.csv"), "-o", str(rec.bus_log),
             "--master-latency-us", str(master_latency_us))
+    if rec.master_clock_ppm:
+        _arrive_on_time(rec.bus_log, rec.master_clock_ppm * 1e-6)
     return rec.bus_log
+
+
+def _arrive_on_time(log: Path, rate: float) -> None:
+    """The importer sends each row at its stamp plus the latency; a master whose stamps run
+    ``rate`` fast is still heard on time: its sets (every frame the IMU does not send) move back
+    by the stamp's excess (to within the latency times ``rate``, under a microsecond)."""
+    from firmware_py.codec import Codec
+    imu_ids = {cid for cid, _ in Codec.from_file().encode_imu(_any_imu_sample())}
+    rows = []
+    for k, line in enumerate(log.read_text().splitlines()):
+        t_s, rest = line[1:].split(")", 1)
+        t = float(t_s)
+        if int(rest.split()[1].split("#")[0], 16) not in imu_ids:
+            t -= t * rate / (1.0 + rate)
+        rows.append((t, k, rest))
+    rows.sort()
+    log.write_text("".join(f"({t:.6f}){rest}\n" for t, _, rest in rows))
 
 
 def replay_in_process(rec: Recording) -> tuple[list, object]:
@@ -220,3 +245,9 @@ def series(rec: Recording, frames):
     sg = np.degrees([(a.roll_sigma, a.pitch_sigma, a.heading_sigma) for _, a in rx.accuracy])
     sig = np.stack([np.interp(tov, t_acc, sg[:, i]) for i in range(3)], axis=1)
     return tov, e, sig, valid
+
+
+def _any_imu_sample():
+    from firmware_py.frames import ImuSample
+    return ImuSample(tov_us=0, gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 9.8), temp_c=20.0, gyro_sat=False,
+                     accel_sat=False, fault=False, sample_count=1)

@@ -65,6 +65,8 @@ def test_a_vibrating_hull_keeps_the_units_grade_and_its_sigma(tmp_path):
     frames, fw = replay_in_process(rec)
     assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
     assert fw.ta.flex_level.scale == [1.0, 1.0, 1.0]      # vibration is not hull flexure
+    # nor a time base that drifts: one clock, a steady bus, the master's age stays put
+    assert not fw.master_age.beyond and abs(fw.master_age.drift_us) <= 100
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)

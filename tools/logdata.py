@@ -104,7 +104,7 @@ class AccuracyColumns:
 # DIAG fields the report uses: 3-vectors and scalars (wire counters still modulo 2^bits here)
 DIAG_VECTORS = ("gyro_bias", "accel_bias", "lever_arm", "mounting")
 DIAG_SCALARS = ("nis_vel", "nis_att", "r_ratio_vel", "r_ratio_att", "loop_load", "max_tick_time",
-                "time_delay", "rejected_updates", "overruns", "late_ticks", "lost_frames")
+                "time_delay", "rejected_updates", "overruns", "late_ticks", "lost_frames", "master_age_drift")
 
 
 @dataclass
@@ -343,7 +343,7 @@ def output_data(scan: LogScan) -> OutputData:
     v = dg.values
     diag = {k: _np(v[k], float, 3) for k in DIAG_VECTORS}
     diag.update({k: _np(v[k], float) for k in ("nis_vel", "nis_att", "r_ratio_vel", "r_ratio_att", "loop_load",
-                                               "max_tick_time", "time_delay")})
+                                               "max_tick_time", "time_delay", "master_age_drift")})
     diag["rejected_updates"] = unwrap_counter(_np(v["rejected_updates"], float), REJECTED_BITS)
     diag["overruns"] = unwrap_counter(_np(v["overruns"], float), HEALTH_BITS)
     diag["late_ticks"] = unwrap_counter(_np(v["late_ticks"], float), HEALTH_BITS)

@@ -156,7 +156,7 @@ def render(state: MonitorState, now_us: int | None = None, title: str = "shipatt
         L.append(f"  gyro bias {_v3(d.gyro_bias, DEG * 3600, '+8.2f')} deg/h   accel bias "
                  f"{_v3(d.accel_bias, 1e3 / 9.80665, '+7.3f')} mg")
         L.append(f"  lever arm {_v3(d.lever_arm, 1.0, '+8.3f')} m   mounting {_v3(d.mounting, DEG, '+8.4f')} deg   "
-                 f"delay {d.time_delay * 1e3:+.2f} ms")
+                 f"delay {d.time_delay * 1e3:+.2f} ms   master age drift {d.master_age_drift * 1e3:+.2f} ms")
         L.append(f"  filter    NIS vel {d.nis_vel:6.2f} att {d.nis_att:6.2f}   R ratio vel "
                  f"{10 * math.log10(max(d.r_ratio_vel, 1e-12)):+5.2f} dB att "
                  f"{10 * math.log10(max(d.r_ratio_att, 1e-12)):+5.2f} dB   rejected updates {d.rejected_updates}")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_py.config import ThresholdsSection
 from firmware_py.frames import Mode, Reject, SternStatus
 from tools import evaluate
 from tools.args import Parser, nonneg_float
@@ -29,6 +30,9 @@ G = 9.80665
 # pair -> (label, indices into VAR_LEFT_STATES, the attitude it trades off with)
 OBS_PAIRS = {"tilt_vs_accel_bias": ("roll/pitch vs accelerometer bias", (0, 1), "roll/pitch"),
              "heading_vs_gyro_bias": ("heading vs gyro bias", (2,), "heading")}
+
+# the unit's default limit (thresholds.max_master_age_drift_s); the log does not carry the configuration
+_AGE_DRIFT_LIMIT_MS = 1e3 * ThresholdsSection.max_master_age_drift_s
 
 
 def _final_vs_truth(a: Analysis) -> dict:
@@ -159,6 +163,8 @@ def build_summary(a: Analysis, inbound: LogScan | None, outbound: LogScan, plots
                        "late_ticks": int(d["late_ticks"][-1]), "max_loop_load_percent": float(100 * d["loop_load"].max()),
                        "max_tick_time_ms": float(1e3 * d["max_tick_time"].max()),
                        "time_delay_ms_final": float(1e3 * d["time_delay"][-1]),
+                       # the master's age on arrival from its reference (firmware_py/master_age.py)
+                       "master_age_drift_ms_max": float(1e3 * d["master_age_drift"][np.argmax(np.abs(d["master_age_drift"]))]),
                        "unit_frame_errors": {r.name: int(d[f"err_{r.name}"][-1]) for r in Reject},
                        "unit_lost_frames": int(d["lost_frames"][-1])}
         nis_late = out.diag_tov_us >= t0 + a.converge_s * 1e6
@@ -249,7 +255,11 @@ def summary_markdown(s: dict) -> str:
               f"- rejected filter updates (innovation gate): {h['rejected_updates']}",
               f"- overruns {h['overruns']}, late ticks {h['late_ticks']}, max loop load "
               f"{h['max_loop_load_percent']:.1f} %, max tick time {h['max_tick_time_ms']:.1f} ms",
-              f"- estimated master data delay (final): {h['time_delay_ms_final']:.2f} ms"]
+              f"- estimated master data delay (final): {h['time_delay_ms_final']:.2f} ms",
+              f"- the master's age on arrival moved at most {h['master_age_drift_ms_max']:+.2f} ms from its "
+              "reference" + ("" if abs(h["master_age_drift_ms_max"]) <= _AGE_DRIFT_LIMIT_MS else
+                             f", beyond the default {_AGE_DRIFT_LIMIT_MS:g} ms: the bow and stern time bases part "
+                             "(STATUS_TIME_INVALID; a master or IMU clock off the ship's GNSS/PPS time)")]
         if "nis_vel_mean" in h:
             L.append(f"- mean NIS after convergence: velocity {h['nis_vel_mean']:.2f}, attitude "
                      f"{h['nis_att_mean']:.2f} (3 expected for a consistent filter, 3 degrees of freedom each)")

@@ -1763,6 +1763,8 @@ int shipatt_v1_diag_frame_errors_b_unpack(
     const uint8_t *src_p,
     size_t size)
 {
+    uint16_t master_age_drift;
+
     if (size < 8u) {
         return (-EINVAL);
     }
@@ -1777,6 +1779,14 @@ int shipatt_v1_diag_frame_errors_b_unpack(
     dst_p->err_time |= unpack_left_shift_u16(src_p[5], 8u, 0x03u);
     dst_p->err_lost = unpack_right_shift_u16(src_p[5], 2u, 0xfcu);
     dst_p->err_lost |= unpack_left_shift_u16(src_p[6], 6u, 0x0fu);
+    master_age_drift = unpack_right_shift_u16(src_p[6], 4u, 0xf0u);
+    master_age_drift |= unpack_left_shift_u16(src_p[7], 4u, 0xffu);
+
+    if ((master_age_drift & (1u << 11)) != 0u) {
+        master_age_drift |= 0xf000u;
+    }
+
+    dst_p->master_age_drift = (int16_t)master_age_drift;
 
     return (0);
 }
@@ -1880,6 +1890,21 @@ bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(uint16_t value)
 bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 1023.0));
+}
+
+double shipatt_v1_diag_frame_errors_b_master_age_drift_decode(int16_t value)
+{
+    return ((double)value * 0.05);
+}
+
+bool shipatt_v1_diag_frame_errors_b_master_age_drift_is_in_range(int16_t value)
+{
+    return ((value >= -2048) && (value <= 2047));
+}
+
+bool shipatt_v1_diag_frame_errors_b_master_age_drift_is_in_phys_range(double value)
+{
+    return ((value >= -102.4) && (value <= 102.35));
 }
 
 int shipatt_v1_diag_gyro_bias_sigma_unpack(

@@ -278,6 +278,7 @@ extern "C" {
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_STALE_NAME "ERR_STALE"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_TIME_NAME "ERR_TIME"
 #define SHIPATT_V1_DIAG_FRAME_ERRORS_B_ERR_LOST_NAME "ERR_LOST"
+#define SHIPATT_V1_DIAG_FRAME_ERRORS_B_MASTER_AGE_DRIFT_NAME "MASTER_AGE_DRIFT"
 #define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_E2_E_CRC_NAME "E2E_CRC"
 #define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_E2_E_COUNTER_NAME "E2E_COUNTER"
 #define SHIPATT_V1_DIAG_GYRO_BIAS_SIGMA_GYRO_BIAS_SIGMA_X_NAME "GYRO_BIAS_SIGMA_X"
@@ -502,7 +503,7 @@ struct shipatt_v1_stern_time_t {
     uint8_t status_update_rejected;
 
     /**
-     * Status bit 10: The shared time base is not (or no longer) trusted.
+     * Status bit 10: The shared time base is not (or no longer) trusted: not learned yet, a time fault within the last second, or (v1.1) the master's age on arrival has drifted beyond thresholds.max_master_age_drift_s (DIAG_FRAME_ERRORS_B.MASTER_AGE_DRIFT): bow and stern clocks part.
      *
      * Range: 0..1 (0..1 -)
      * Scale: 1
@@ -1139,6 +1140,15 @@ struct shipatt_v1_diag_frame_errors_b_t {
      * Offset: 0
      */
     uint16_t err_lost;
+
+    /**
+     * Protocol v1.1: how far the master's age on arrival (ship time at arrival minus MASTER_TOV; low envelope over 10 s) has moved since its first window; positive: the master's stamps fall behind the stern's clock. Beyond thresholds.max_master_age_drift_s (default 5 ms) the bow and stern time bases part and STATUS_TIME_INVALID is set. 0 until a reference exists (v1.0 units send 0). Saturates at +-102.4 ms.
+     *
+     * Range: -2048..2047 (-102.4..102.35 ms)
+     * Scale: 0.05
+     * Offset: 0
+     */
+    int16_t master_age_drift;
 };
 
 /**
@@ -4197,6 +4207,37 @@ bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(uint16_t value);
  * @return true if in range, false otherwise.
  */
 bool shipatt_v1_diag_frame_errors_b_err_lost_is_in_phys_range(double value);
+
+/**
+ * Decode given signal by applying scaling and offset.
+ *
+ * @param[in] value Signal to decode.
+ *
+ * @return Decoded signal.
+ */
+double shipatt_v1_diag_frame_errors_b_master_age_drift_decode(int16_t value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_frame_errors_b_master_age_drift_is_in_range(int16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool shipatt_v1_diag_frame_errors_b_master_age_drift_is_in_phys_range(double value);
 
 /**
  * Unpack message DIAG_GYRO_BIAS_SIGMA.

@@ -177,7 +177,8 @@ static bool in_range_diag_frame_errors_b(const uint8_t *data)
     return shipatt_v1_diag_frame_errors_b_err_incomplete_is_in_range(m.err_incomplete)
         && shipatt_v1_diag_frame_errors_b_err_stale_is_in_range(m.err_stale)
         && shipatt_v1_diag_frame_errors_b_err_time_is_in_range(m.err_time)
-        && shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(m.err_lost);
+        && shipatt_v1_diag_frame_errors_b_err_lost_is_in_range(m.err_lost)
+        && shipatt_v1_diag_frame_errors_b_master_age_drift_is_in_range(m.master_age_drift);
 }
 
 static bool in_range_diag_gyro_bias_sigma(const uint8_t *data)
