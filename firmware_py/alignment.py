@@ -107,6 +107,10 @@ MOUNT_REACH = 3.0
 # an IMU interval this many times the one before it means samples were lost (time stamps
 # jittered by +-0.2 ms at 200 Hz give at most 1.17; docs/consistency.md, phase 25)
 LOST_SAMPLES_RATIO = 1.5
+# the master's timing walk (firmware_py/master_age.py) is given to the delay state in steps of at
+# least this: the walk's own floor on a steady bus is under 0.1 ms (tests/test_master_age.py), and a
+# filter that sees no walk must run exactly as without the check
+TIMING_STEP_S = 5e-4
 
 
 class TransferAlignment:
@@ -158,6 +162,8 @@ class TransferAlignment:
         # the mounting's prior of the running filter: the configured one, or after a restart on a
         # learned flexure level the reach of that level (TransferAlignment._step)
         self._mount_sigma = cfg.mounting_sigma
+        # the master timing walk at this filter's start (follow_master_timing); None: not seen yet
+        self._timing_base: float | None = None
         # the master's own attitude error (roll/pitch, heading variance, rad^2) as its newest set
         # states it: a consider term of the reported sigma (consistency.master_error_variance)
         self.master_att_var: tuple[float, float] = (0.0, 0.0)
@@ -285,6 +291,8 @@ class TransferAlignment:
     def _reset_filter(self) -> None:
         cfg = self.cfg
         P0 = self._initial_P()
+        # the delay's prior (or the delay learned so far) stands for the timing at this start
+        self._timing_base = None
         self._flex_start_scale = tuple(self.flex_level.scale)   # the level this run starts at
         if self.increments is not None:
             self.increments.reset()
@@ -295,6 +303,27 @@ class TransferAlignment:
                                          r_ceiling=cfg.r_ceiling, gate_prob=cfg.gate_prob)
         else:
             self.kf = kalman.make_filter(cfg.filter, x0, P0, b=cfg.sage_husa_b, first_k=cfg.sage_husa_first_k)
+
+    def follow_master_timing(self, walk_s: float) -> None:
+        """The master's age on arrival has walked ``walk_s`` from its reference (the loop's
+        MasterAgeMonitor). The filter's delay is a constant by design; when the timing moves, each
+        move since the last one given (at least :data:`TIMING_STEP_S`) goes into the delay's
+        variance as its square, so the filter can follow a clock that walks, as far as the motion
+        shows the move in the master's data. A move in the transport alone (its stamps right) leaves
+        the data where they were, and the delay estimate stays: the filter decides, the walk only
+        frees it (docs/consistency.md, phase 26)."""
+        L = self.layout
+        if self.kf is None or L.delay is None:
+            return
+        base = self._timing_base
+        if base is None:
+            self._timing_base = walk_s
+            return
+        move = walk_s - base
+        if abs(move) >= TIMING_STEP_S:
+            i = L.delay.start
+            self.kf.P[i, i] += move * move
+            self._timing_base = walk_s
 
     # ------------------------------------------------------------------ IMU path (hot)
     def on_imu(self, t_us: int, gyro, accel) -> None:

@@ -246,11 +246,13 @@ class Firmware:
         self.master_age.reset()
         self._age_beyond = False
 
-    def _watch_master_age(self, now_us: int, ship_now: int, tov_us: int) -> None:
+    def _watch_master_age(self, now_us: int, tov_us: int) -> None:
         """The master's age on arrival, every set, also those about to be rejected as stale or
         from the future: a drifting time base ends there."""
         mon = self.master_age
-        mon.on_master(ship_now, tov_us)
+        mon.on_master(now_us, tov_us)
+        if self.ta is not None and mon.drift_us is not None:
+            self.ta.follow_master_timing(mon.drift_us * 1e-6)
         beyond = mon.beyond
         if beyond != self._age_beyond:
             self._age_beyond = beyond
@@ -320,6 +322,7 @@ class Firmware:
                 self._restart_alignment(now_us, "IMU time base jumped back")
             return []
         self._imu_back_rejects = 0
+        self.master_age.on_imu(now_us, s.tov_us)      # the IMU's lag: the age's other half
         if s.fault:
             self._count(Reject.RANGE)
             self._event(now_us, "IMU reports a fault: sample discarded")
@@ -367,8 +370,7 @@ class Firmware:
 
     def _on_master(self, now_us: int, m: MasterNav) -> None:
         ship_now = self.time.now(now_us)
-        if self.time.valid:     # before the IMU taught the offset, ship time is the host clock
-            self._watch_master_age(now_us, ship_now, m.tov_us)
+        self._watch_master_age(now_us, m.tov_us)
         if m.tov_us > ship_now + self._max_future_us:
             self._count(Reject.TIME)
             return

@@ -12,22 +12,50 @@ consistency.md, phase 25), and once the age passes ``max_master_age_s`` (or the 
 ``max_future_s`` ahead) every master set is rejected. The walk itself is measured here, before
 either happens, so that the receiver and the integrator learn which fault it is.
 
-Per window of :data:`WINDOW_US` the low envelope of the age (its :data:`ENVELOPE_RANK`-th
-smallest value, so that a set or two with a bad time of validity cannot move it) is taken. The
-first complete window after a start is the reference; the drift is the latest window's envelope
-minus it, the rate the least-squares slope of the envelopes over the last :data:`RATE_WINDOWS`.
+Ship time itself is the IMU's stamps mapped to the host clock by the smallest IMU lag seen
+(firmware_py/ship_time.py), which a single IMU set that arrives early moves for tens of seconds;
+the walk is therefore measured on the host clock against both streams: per window of
+:data:`WINDOW_US` the low envelope of the master's lag (arrival minus its time of validity) minus
+the low envelope of the IMU's, each its :data:`ENVELOPE_RANK`-th smallest value so that a set or
+two with a bad time or an odd arrival cannot move it. The host clock's offset cancels out. The first complete window is the reference; the walk is the latest window's difference minus
+it, the rate the least-squares slope over the last :data:`RATE_WINDOWS` windows.
 """
 from __future__ import annotations
 
 WINDOW_US = 10_000_000     # 500 master sets at 50 Hz: the envelope is the bus's floor, not its jitter
 ENVELOPE_RANK = 2          # the 3rd smallest age of a window (0-based): two outliers cannot move it
-MIN_SETS = 5               # a window with fewer sets (master mostly silent) is not a measurement
+MIN_SETS = 5               # a window with fewer sets or samples (a stream mostly silent) is not a measurement
 RATE_WINDOWS = 6           # the rate over the last minute of envelopes
 
 
+_NONE = 1 << 60           # "no value yet" in the low-envelope slots (a short int in the compiled build)
+
+
+class _Low:
+    """The :data:`ENVELOPE_RANK` + 1 smallest values of a window and how many it saw."""
+
+    def __init__(self) -> None:
+        self.vals = [_NONE] * (ENVELOPE_RANK + 1)     # ascending
+        self.n = 0
+
+    def add(self, v: int) -> None:
+        self.n += 1
+        vals = self.vals
+        if v >= vals[-1]:
+            return
+        i = len(vals) - 1
+        while i > 0 and vals[i - 1] > v:
+            vals[i] = vals[i - 1]
+            i -= 1
+        vals[i] = v
+
+    def envelope(self) -> int | None:
+        return self.vals[-1] if self.n >= MIN_SETS else None
+
+
 class MasterAgeMonitor:
-    """The master's age on arrival (ship time minus time of validity, us), its drift from the
-    reference window and its rate."""
+    """The master's age on arrival against the IMU's (the difference of their lags' low
+    envelopes, us), its walk from the reference window and its rate."""
 
     def __init__(self, limit_us: int, window_us: int = WINDOW_US):
         self.limit_us = int(limit_us)
@@ -35,33 +63,38 @@ class MasterAgeMonitor:
         self.reset()
 
     def reset(self) -> None:
-        """Start again (the ship-time base was learned again: the ages before are another clock's)."""
+        """Start again (the IMU's time base was learned again: the lags before are another clock's)."""
         self.reference_us: int | None = None
-        self.drift_us: int | None = None            # latest complete window's envelope - reference
+        self.drift_us: int | None = None            # latest complete window - reference
         self._win_start: int | None = None
-        self._ages: list[int] = []
+        self._master = _Low()
+        self._imu = _Low()
         self._envelopes: list[tuple[int, int]] = []  # (window end, envelope), the last RATE_WINDOWS
 
-    def on_master(self, ship_now_us: int, tov_us: int) -> None:
-        """One master set arrived at ship time ``ship_now_us`` with time of validity ``tov_us``."""
+    def on_imu(self, host_us: int, tov_us: int) -> None:
+        """One IMU sample arrived at host time ``host_us`` with time of validity ``tov_us``."""
+        self._imu.add(host_us - tov_us)
+
+    def on_master(self, host_us: int, tov_us: int) -> None:
+        """One master set arrived at host time ``host_us`` with time of validity ``tov_us``."""
         if self._win_start is None:
-            self._win_start = ship_now_us
-        elif ship_now_us - self._win_start >= self.window_us:
-            self._close(ship_now_us)
-        self._ages.append(ship_now_us - tov_us)
+            self._win_start = host_us
+        elif host_us - self._win_start >= self.window_us:
+            self._close(host_us)
+        self._master.add(host_us - tov_us)
 
     def _close(self, now_us: int) -> None:
-        ages = self._ages
-        if len(ages) >= MIN_SETS:
-            env = sorted(ages)[ENVELOPE_RANK]
+        em, ei = self._master.envelope(), self._imu.envelope()
+        if em is not None and ei is not None:
+            env = em - ei
             if self.reference_us is None:
                 self.reference_us = env
             self.drift_us = env - self.reference_us
             self._envelopes.append((now_us, env))
             del self._envelopes[:-RATE_WINDOWS]
         self._win_start = now_us
-        self._ages = []
-
+        self._master = _Low()
+        self._imu = _Low()
     @property
     def beyond(self) -> bool:
         """The age moved further than the limit from the reference: the shared time base is not

@@ -1142,7 +1142,7 @@ struct shipatt_v1_diag_frame_errors_b_t {
     uint16_t err_lost;
 
     /**
-     * Protocol v1.1: how far the master's age on arrival (ship time at arrival minus MASTER_TOV; low envelope over 10 s) has moved since its first window; positive: the master's stamps fall behind the stern's clock. Beyond thresholds.max_master_age_drift_s (default 5 ms) the bow and stern time bases part and STATUS_TIME_INVALID is set. 0 until a reference exists (v1.0 units send 0). Saturates at +-102.4 ms.
+     * Protocol v1.1: how far the master's age on arrival (its sets' lag, arrival minus MASTER_TOV, against the IMU samples' lag; low envelopes over 10 s) has moved since its first window; positive: the master's stamps fall behind the stern's clock. Beyond thresholds.max_master_age_drift_s (default 5 ms) the bow and stern time bases part and STATUS_TIME_INVALID is set. 0 until a reference exists (v1.0 units send 0). Saturates at +-102.4 ms.
      *
      * Range: -2048..2047 (-102.4..102.35 ms)
      * Scale: 0.05
