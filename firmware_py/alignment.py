@@ -320,7 +320,9 @@ class TransferAlignment:
             self._timing_base = walk_s
             return
         move = walk_s - base
-        if abs(move) >= TIMING_STEP_S:
+        # a walk beyond the master age the loop accepts is a time base that jumped (the loop
+        # learns it again and the alignment restarts), not a delay to follow
+        if abs(move) >= TIMING_STEP_S and abs(walk_s) <= self.cfg.max_master_age_s:
             i = L.delay.start
             self.kf.P[i, i] += move * move
             self._timing_base = walk_s

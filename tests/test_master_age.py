@@ -146,7 +146,8 @@ def test_a_master_clock_that_parts_from_the_ship_time_base_is_told_and_followed(
 
 def test_the_delay_state_is_freed_by_the_walk_in_steps_and_never_by_the_bus():
     """follow_master_timing adds each move of at least TIMING_STEP_S, squared, to the delay's
-    variance, from the walk at the filter's start; moves under it (the bus) change nothing."""
+    variance, from the walk at the filter's start; moves under it (the bus) change nothing, nor
+    does a walk beyond the master age the loop accepts (a time base that jumped)."""
     from firmware_py.alignment import TIMING_STEP_S, TransferAlignment
     from firmware_py.alignment_config import AlignmentConfig
 
@@ -163,3 +164,6 @@ def test_the_delay_state_is_freed_by_the_walk_in_steps_and_never_by_the_bus():
     assert ta.kf.P[i, i] == pytest.approx(1e-6 + (3 * TIMING_STEP_S) ** 2)
     others = np.delete(np.diag(ta.kf.P), i)
     assert np.all(others == 1e-6)
+    before = ta.kf.P[i, i]
+    ta.follow_master_timing(5.0)              # a time base that jumped 5 s: relearned, not followed
+    assert ta.kf.P[i, i] == before
