@@ -95,6 +95,7 @@ class MasterAgeMonitor:
         self._win_start = now_us
         self._master = _Low()
         self._imu = _Low()
+
     @property
     def beyond(self) -> bool:
         """The age moved further than the limit from the reference: the shared time base is not

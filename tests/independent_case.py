@@ -180,17 +180,15 @@ def _arrive_on_time(log: Path, rate: float) -> None:
     """The importer sends each row at its stamp plus the latency; a master whose stamps run
     ``rate`` fast is still heard on time: its sets (every frame the IMU does not send) move back
     by the stamp's excess (to within the latency times ``rate``, under a microsecond)."""
+    from drivers.candump import format_line, read_log
     from firmware_py.codec import Codec
-    imu_ids = {cid for cid, _ in Codec.from_file().encode_imu(_any_imu_sample())}
-    rows = []
-    for k, line in enumerate(log.read_text().splitlines()):
-        t_s, rest = line[1:].split(")", 1)
-        t = float(t_s)
-        if int(rest.split()[1].split("#")[0], 16) not in imu_ids:
-            t -= t * rate / (1.0 + rate)
-        rows.append((t, k, rest))
-    rows.sort()
-    log.write_text("".join(f"({t:.6f}){rest}\n" for t, _, rest in rows))
+    from tools.sim.harness import imu_ids
+
+    imu = imu_ids(Codec.from_file())
+    frames = [f if f.can_id in imu else replace(f, t_us=f.t_us - round(f.t_us * rate / (1.0 + rate)))
+              for f in read_log(log)]
+    frames.sort(key=lambda f: f.t_us)          # stable: a set's frames keep their order
+    log.write_text("".join(format_line(f) + "\n" for f in frames))
 
 
 def replay_in_process(rec: Recording) -> tuple[list, object]:
@@ -246,8 +244,3 @@ def series(rec: Recording, frames):
     sig = np.stack([np.interp(tov, t_acc, sg[:, i]) for i in range(3)], axis=1)
     return tov, e, sig, valid
 
-
-def _any_imu_sample():
-    from firmware_py.frames import ImuSample
-    return ImuSample(tov_us=0, gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 9.8), temp_c=20.0, gyro_sat=False,
-                     accel_sat=False, fault=False, sample_count=1)
