@@ -63,6 +63,14 @@ HOLD_US = 5_000_000         # ... for this long (a manoeuvre moves an estimate f
 # (docs/consistency.md, phase 23). The quiet uncalibrated parts are caught by their gyro biases and
 # misalignments (phases 15 and 17), never by it.
 IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "accel_rotation")
+# the evidence whose only signal is the motion's rates and specific forces at the wave periods
+# (scale factors, misalignments, the triads' rotation), where a hull bending beyond the running
+# model lives too. While the flexure level says so (GradeCheck.step's ``bending``) only the biases
+# count: a bias is the mean of the signal, which the bending does not have. Under bending 8x the
+# configured level at the wave period (12/18/6 arcmin) the x gyro scale reached 6.1 class sigmas
+# on a genuine ADIS16465 at 152 s, with the flexure mismatch at 6 for the previous 20 s; the wide
+# prior's alignment then ended at 0.86 deg heading RMS (docs/consistency.md, phase 27)
+RATE_BORNE_PARAMS = ("gyro_scale", "accel_scale", "accel_rotation")
 _IMU_BLOCKS = tuple(b for b in BLOCKS if b.param in IMU_ERROR_PARAMS)
 # the misalignment elements of the error model, per SensorErrors field: the symmetric off-diagonal
 # terms of each triad's scale/misalignment matrix and the accelerometer triad's rotation against
@@ -136,31 +144,37 @@ class GradeCheck:
     def __init__(self) -> None:
         self._since: int | None = None          # the outlier beyond OUTLIER_SIGMA since
         self._since_mis: int | None = None      # the misalignment evidence below FALSE_ALARM since
-        self._plan: tuple | None = None         # (engine, its _plan, its _misalignment_plan)
+        # (engine, its _plan, its _misalignment_plan, the _plan's rows not RATE_BORNE_PARAMS)
+        self._plan: tuple | None = None
 
     def restart(self) -> None:
         """A new engine: the holds start again."""
         self._since = self._since_mis = None
 
-    def step(self, t_us: int, ta, agrees: bool = True) -> str | None:
+    def step(self, t_us: int, ta, agrees: bool = True, bending: bool = False) -> str | None:
         """``agrees``: the step was accepted and the stern attitude near the master's. The
         misalignment evidence counts only then, and its hold starts again otherwise: after an
         upset (the attitude knocked 30 deg off, tests/test_robustness.py) every misalignment
         estimate runs off at once, which is the upset's doing, not the class's, and the divergence
         check answers it. The single-estimate rule stays on: a unit far beyond its class diverges
-        for that very reason (a quiet uncalibrated part with an ADIS16465's noise, phase 15)."""
+        for that very reason (a quiet uncalibrated part with an ADIS16465's noise, phase 15).
+        ``bending``: the hull bends beyond the running filter's model (its flexure mismatch above
+        the bound, firmware_py/flexure_level.py); the estimates of :data:`RATE_BORNE_PARAMS` are
+        then no evidence about the class: the single-estimate rule reads the biases only, and the
+        misalignment evidence's hold starts again."""
         p = self._plan
         if p is None or p[0] is not ta:
             full = _plan(ta)
-            p = self._plan = (ta, full, _misalignment_plan(full))
-        r, name = turn_on_outlier(ta, p[1])
+            p = self._plan = (ta, full, _misalignment_plan(full),
+                              [row for row in full if row[0] not in RATE_BORNE_PARAMS])
+        r, name = turn_on_outlier(ta, p[3] if bending else p[1])
         if r <= OUTLIER_SIGMA:
             self._since = None
         elif self._since is None:
             self._since = t_us
         if self._since is not None and t_us - self._since >= HOLD_US:
             return f"{name} {r:.1f} sigma of the class's turn-on figure"
-        if not agrees:
+        if not agrees or bending:
             self._since_mis = None
             return None
         q, n = misalignment_evidence(ta, p[2])

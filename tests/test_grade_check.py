@@ -192,6 +192,30 @@ def test_the_misalignment_evidence_counts_only_while_the_filter_agrees_with_the_
     assert gc.step(HOLD_US, bias, agrees=False) is not None
 
 
+def test_while_the_hull_bends_beyond_the_model_only_the_biases_are_evidence():
+    # a hull bending beyond the running model (the flexure mismatch above its bound) drives the
+    # estimates whose signal is the motion's rates: a scale factor or the misalignments beyond the
+    # class are then the bending's doing (docs/consistency.md, phase 27); a bias is not
+    imu = ImuNoise.adis16465()
+    scale = engine(replace(SensorErrors(), gyro_scale=(7.0 * imu.gyro_scale_sigma, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    gc = GradeCheck()
+    for t in range(0, 3 * HOLD_US, HOLD_US // 2):
+        assert gc.step(t, scale, bending=True) is None
+    assert gc.step(3 * HOLD_US, scale) is None          # the hold starts when the bending ends
+    why = gc.step(4 * HOLD_US, scale)
+    assert why is not None and "gyro_scale[0]" in why
+    gc, bias = GradeCheck(), engine(replace(SensorErrors(), gyro_bias=(0.0, 9.0 * imu.gyro_bias_sigma, 0.0)))
+    assert gc.step(0, bias, bending=True) is None
+    why = gc.step(HOLD_US, bias, bending=True)
+    assert why is not None and "gyro_bias[1]" in why
+    imu = ImuNoise.adis16470()
+    far, gc = engine(misaligned(3.0, imu), imu=imu), GradeCheck()
+    assert gc.step(0, far) is None
+    assert gc.step(HOLD_US - 1, far, bending=True) is None
+    assert gc.step(HOLD_US, far) is None                # its hold started again
+    assert gc.step(2 * HOLD_US, far) is not None
+
+
 @pytest.mark.slow
 @pytest.mark.interpreted_only      # patches the module's list of evidence for the run with g-sensitivity
 def test_wave_bending_does_not_overrule_a_genuine_unit_through_its_g_sensitivity(tmp_path, monkeypatch):
@@ -218,3 +242,25 @@ def test_wave_bending_does_not_overrule_a_genuine_unit_through_its_g_sensitivity
     assert fw.grade_id.rejected == "adis16470"
     assert any("overruled: gyro_gsens" in text for _, text in fw.events)
     assert np.sqrt(np.mean(err[:, 2] ** 2)) > 3 * rms[2]
+
+
+@pytest.mark.slow
+@pytest.mark.interpreted_only      # patches the module's list of rate-borne evidence for the run without it
+def test_a_hull_bending_far_beyond_the_model_does_not_overrule_a_genuine_unit(tmp_path, monkeypatch):
+    """A genuine ADIS16465 on a hull bending at the wave periods 8x the configured level
+    (12/18/6 arcmin): the x gyro scale takes the bending, and before phase 27 it reached 6.1 class
+    sigmas at 152 s and overruled the grade; the wide prior's alignment ended 97.9 % inside
+    3 sigma on the heading (docs/consistency.md, phase 27)."""
+    from independent_case import record, replay_in_process, scored_frames
+
+    rec = record(tmp_path / "wave", 1, "adis16465", 156.0, flexure_wave_arcmin=(12.0, 18.0, 6.0))
+    frames, fw = replay_in_process(rec)
+    err, sig, valid = scored_frames(rec, frames, 60.0)
+    assert fw.grade_id.grade == "adis16465" and fw.grade_id.rejected is None
+    assert valid > 0.9 and np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)
+
+    # with the scale factors counted while the hull bends: overruled by the x gyro scale
+    monkeypatch.setattr(grade_check, "RATE_BORNE_PARAMS", ())
+    frames, fw = replay_in_process(rec)
+    assert fw.grade_id.rejected == "adis16465"
+    assert any("overruled: gyro_scale[0]" in text for _, text in fw.events)
