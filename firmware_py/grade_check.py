@@ -65,8 +65,9 @@ HOLD_US = 5_000_000         # ... for this long (a manoeuvre moves an estimate f
 IMU_ERROR_PARAMS = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "accel_rotation")
 # the evidence whose only signal is the motion's rates and specific forces at the wave periods
 # (scale factors, misalignments, the triads' rotation), where a hull bending beyond the running
-# model lives too. While the flexure level says so (GradeCheck.step's ``bending``) only the biases
-# count: a bias is the mean of the signal, which the bending does not have. Under bending 8x the
+# model lives too. While the flexure level says so (GradeCheck.step's ``bending``) the
+# single-estimate rule reads only the biases: a bias is the mean of the signal, which the bending
+# does not have (the misalignment evidence, a joint test, stays on). Under bending 8x the
 # configured level at the wave period (12/18/6 arcmin) the x gyro scale reached 6.1 class sigmas
 # on a genuine ADIS16465 at 152 s, with the flexure mismatch at 6 for the previous 20 s; the wide
 # prior's alignment then ended at 0.86 deg heading RMS (docs/consistency.md, phase 27)
@@ -159,9 +160,12 @@ class GradeCheck:
         check answers it. The single-estimate rule stays on: a unit far beyond its class diverges
         for that very reason (a quiet uncalibrated part with an ADIS16465's noise, phase 15).
         ``bending``: the hull bends beyond the running filter's model (its flexure mismatch above
-        the bound, firmware_py/flexure_level.py); the estimates of :data:`RATE_BORNE_PARAMS` are
-        then no evidence about the class: the single-estimate rule reads the biases only, and the
-        misalignment evidence's hold starts again."""
+        the bound, firmware_py/flexure_level.py); a single estimate of :data:`RATE_BORNE_PARAMS`
+        is then no evidence about the class, and the single-estimate rule reads the biases only.
+        The misalignment evidence stays on: the bending drives one or two estimates (the x gyro
+        scale, a diagonal term it leaves out), a part beyond its class has all of them beyond it,
+        and that joint test is what catches a quiet part with an ADIS16470's noise (under wave
+        bending too, where its own misfit raises the same mismatch)."""
         p = self._plan
         if p is None or p[0] is not ta:
             full = _plan(ta)
@@ -174,7 +178,7 @@ class GradeCheck:
             self._since = t_us
         if self._since is not None and t_us - self._since >= HOLD_US:
             return f"{name} {r:.1f} sigma of the class's turn-on figure"
-        if not agrees or bending:
+        if not agrees:
             self._since_mis = None
             return None
         q, n = misalignment_evidence(ta, p[2])

@@ -194,8 +194,8 @@ def test_the_misalignment_evidence_counts_only_while_the_filter_agrees_with_the_
 
 def test_while_the_hull_bends_beyond_the_model_only_the_biases_are_evidence():
     # a hull bending beyond the running model (the flexure mismatch above its bound) drives the
-    # estimates whose signal is the motion's rates: a scale factor or the misalignments beyond the
-    # class are then the bending's doing (docs/consistency.md, phase 27); a bias is not
+    # estimates whose signal is the motion's rates: one scale factor beyond the class is then the
+    # bending's doing (docs/consistency.md, phase 27); a bias is not
     imu = ImuNoise.adis16465()
     scale = engine(replace(SensorErrors(), gyro_scale=(7.0 * imu.gyro_scale_sigma, 0.0, 0.0, 0.0, 0.0, 0.0)))
     gc = GradeCheck()
@@ -208,12 +208,12 @@ def test_while_the_hull_bends_beyond_the_model_only_the_biases_are_evidence():
     assert gc.step(0, bias, bending=True) is None
     why = gc.step(HOLD_US, bias, bending=True)
     assert why is not None and "gyro_bias[1]" in why
+    # every misalignment beyond the class together is a part beyond it, bending or not
     imu = ImuNoise.adis16470()
     far, gc = engine(misaligned(3.0, imu), imu=imu), GradeCheck()
-    assert gc.step(0, far) is None
-    assert gc.step(HOLD_US - 1, far, bending=True) is None
-    assert gc.step(HOLD_US, far) is None                # its hold started again
-    assert gc.step(2 * HOLD_US, far) is not None
+    assert gc.step(0, far, bending=True) is None
+    why = gc.step(HOLD_US, far, bending=True)
+    assert why is not None and why.startswith("9 misalignment estimates beyond the class's figure")
 
 
 @pytest.mark.slow
