@@ -163,6 +163,11 @@ class AttitudeIntegrity:
         self._drag_var = result.drag_var
         self._epoch += 1
 
+    def hull_beyond_model(self) -> bool:
+        """The newest step's flexure mismatch is beyond its bound: the hull bends more than the
+        running filter models (the integrity verdict below; the grade check, firmware_py/grade_check.py)."""
+        return self._flex_mismatch > FLEX_MISMATCH_BOUND
+
     def _step_record(self) -> "_StepRecord":
         """This epoch's :class:`_StepRecord` (built at the first ask after a step or a start)."""
         rec = self._record
@@ -172,7 +177,7 @@ class AttitudeIntegrity:
             inconsistent = mon.full() and not consistent
             too_large, inflation = mon.too_large(), mon.inflation()
             fm = self._flex_mismatch
-            if fm > FLEX_MISMATCH_BOUND:
+            if self.hull_beyond_model():
                 # the hull model is contradicted: the same verdict as innovations too large for
                 # it (DEGRADED, not ALIGNED, STATUS_INCONSISTENT), and the sigma widened by the
                 # factor the relative motion exceeds the model (docs/consistency.md, phase 20)

@@ -39,7 +39,7 @@ from .config import FirmwareConfig
 from .grade_check import GradeCheck
 from .grade_id import GradeIdentifier
 from .imu_model import ADAPTIVE_GRADE, WIDE_GRADE, widest_preset
-from .integrity import FLEX_MISMATCH_BOUND, AttitudeIntegrity, IntegrityConfig, IntegrityState
+from .integrity import AttitudeIntegrity, IntegrityConfig, IntegrityState
 
 # how far ahead (IMU time, us) a fresh verdict is checked, longest first: a filter period or more
 # (a step comes first and drops it), then shorter for a master gap near a sigma limit
@@ -94,17 +94,18 @@ class EstimateJudge:
             self.grade_check.restart()
         self._memo = self._verdict = None
 
-    def check_grade(self, t_us: int, ta, agrees: bool = True, flexure_mismatch: float = 1.0) -> str | None:
+    def check_grade(self, t_us: int, ta, agrees: bool = True) -> str | None:
         """After a filter step of ``ta``: why the identified grade no longer holds, once it does not
         (the engine's model is then the ``wide`` prior; the loop aligns again). None otherwise, and
         always where the grade was configured or already has the widest turn-on priors.
-        ``agrees``: the step was accepted and the attitude near the master's; ``flexure_mismatch``:
-        the step's (UpdateResult.flexure_mismatch), beyond its bound the hull bends more than the
-        filter models (:meth:`firmware_py.grade_check.GradeCheck.step`)."""
+        ``agrees``: the step was accepted and the attitude near the master's; whether the hull
+        bends beyond the model is the integrity's reading of the same step (:meth:`on_update`
+        comes first; :meth:`firmware_py.integrity.AttitudeIntegrity.hull_beyond_model`,
+        :meth:`firmware_py.grade_check.GradeCheck.step`)."""
         gc, gid = self.grade_check, self.grade_id
         if gc is None or gid is None or gid.grade in self._unchecked:
             return None
-        why = gc.step(t_us, ta, agrees, flexure_mismatch > FLEX_MISMATCH_BOUND)
+        why = gc.step(t_us, ta, agrees, self.integrity.hull_beyond_model())
         if why is None:
             return None
         old = gid.grade

@@ -415,8 +415,7 @@ class Firmware:
                 self.flags.mark(SternStatus.UPDATE_REJECTED, now_us)
             ix, iy, iz = result.innovation[3:6]
             diverging = ix * ix + iy * iy + iz * iz > DIVERGED_ATT * DIVERGED_ATT
-            overruled = self.judge.check_grade(now_us, self.ta, accepted and not diverging,
-                                                result.flexure_mismatch)
+            overruled = self.judge.check_grade(now_us, self.ta, accepted and not diverging)
             if overruled is not None:
                 self._event(now_us, overruled)
                 self._restart_alignment(now_us, "IMU grade overruled", keep_learned=False)
