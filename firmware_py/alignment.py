@@ -111,6 +111,13 @@ LOST_SAMPLES_RATIO = 1.5
 # least this: the walk's own floor on a steady bus is under 0.1 ms (tests/test_master_age.py), and a
 # filter that sees no walk must run exactly as without the check
 TIMING_STEP_S = 5e-4
+# a restart on a learned flexure level runs beside the filter it replaces for this long before it
+# takes the outputs over (make before break): a filter (re)started under bending beyond its old
+# model converges dishonestly for its first seconds (the heading mounting dragged 0.3 deg in 2 s
+# at a sigma of 0.1 deg), while the filter it replaces stays honest on its widened sigma
+# (firmware_py/integrity.py) until then. 20 s: two flexure correlation times; 40 s kept the
+# widened sigma twice as long for no run more inside 3 sigma (docs/consistency.md, phase 28)
+HANDOVER_US = 20_000_000
 
 
 class TransferAlignment:
@@ -178,6 +185,11 @@ class TransferAlignment:
         self.increments = (IncrementCheck() if cfg.increment_check and cfg.filter == "robust"
                            and self.layout.mount is not None else None)
         self._tempco2 = (imu.gyro_bias_tempco ** 2, imu.accel_bias_tempco ** 2)
+        # the restarted engine running beside this one until it takes the outputs over
+        # (HANDOVER_US; the loop swaps it in once handover_ready)
+        self.successor: TransferAlignment | None = None
+        self._successor_since = 0
+        self.handover_ready = False
         ix = np.arange(self.layout.n)
         self._bias_diag = (ix[self.layout.eps], ix[self.layout.nabla])
 
@@ -250,6 +262,39 @@ class TransferAlignment:
         self._mount_sigma = mount_sigma if mount_sigma is not None else self.cfg.mounting_sigma
         self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms))
 
+    def _start_successor(self, m: MasterMeasurement, why: str, mount_sigma: float) -> None:
+        """:meth:`_reanchor` as a new engine beside this one (make before break, HANDOVER_US):
+        the same start (the learned mounting with ``mount_sigma``, the other parameters back to
+        their start values, the learned flexure level, the temperature span from now), while this
+        engine keeps the outputs. The hull's level goes on being learned by each engine on its own
+        filter's states; the successor's is the one kept."""
+        nav = self.nav
+        assert nav is not None          # restarts follow a start
+        s = TransferAlignment(self.cfg)
+        s._started = True               # a restart: the safe state a fault returns to stays ours
+        s._init_errors = self._init_errors
+        s._faults, s.last_fault = self._faults, self.last_fault
+        s.reanchors = self.reanchors + 1
+        s.reanchor_reason = why
+        s._mount_sigma = mount_sigma
+        s.errors = replace(self._init_errors, q_ms=self.errors.q_ms)
+        s.thermal.ref = self.thermal.ref
+        s.thermal.restart()
+        s.flex_level = self.flex_level.copy()
+        s.model.set_flexure_scale(s.flex_level.scale)
+        s.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
+        self.successor = s
+        self._successor_since = m.tov_us
+        self.handover_ready = False
+
+    def take_successor(self) -> TransferAlignment:
+        """The successor, once :attr:`handover_ready` (the loop's swap); this engine is done."""
+        s = self.successor
+        assert s is not None
+        self.successor = None
+        self.handover_ready = False
+        return s
+
     def _start_again(self, m: MasterMeasurement, errors: SensorErrors) -> None:
         """Coarse alignment on ``m`` at the current position and IMU time, from ``errors``."""
         self.errors = errors
@@ -312,6 +357,8 @@ class TransferAlignment:
         shows the move in the master's data. A move in the transport alone (its stamps right) leaves
         the data where they were, and the delay estimate stays: the filter decides, the walk only
         frees it (docs/consistency.md, phase 26)."""
+        if self.successor is not None:
+            self.successor.follow_master_timing(walk_s)
         L = self.layout
         if self.kf is None or L.delay is None:
             return
@@ -329,6 +376,8 @@ class TransferAlignment:
 
     # ------------------------------------------------------------------ IMU path (hot)
     def on_imu(self, t_us: int, gyro, accel) -> None:
+        if self.successor is not None:
+            self.successor.on_imu(t_us, gyro, accel)
         nav = self.nav
         if nav is None:
             return
@@ -386,11 +435,15 @@ class TransferAlignment:
         """The IMU's case temperature (IMU_TEMP), degC: a change widens the bias model at the
         next filter step (firmware_py/thermal.py). Cheap: the loop calls it per master set."""
         self.thermal.observe(temp_c)
+        if self.successor is not None:
+            self.successor.on_temperature(temp_c)
 
     def on_position(self, lat: float, lon: float, h: float) -> None:
         """Master position for the Earth model (the stern's own position is not observable)."""
         if self.nav is not None and math.isfinite(lat) and math.isfinite(lon) and math.isfinite(h):
             self.nav.lat, self.nav.lon, self.nav.h = float(lat), float(lon), float(h)
+        if self.successor is not None:
+            self.successor.on_position(lat, lon, h)
 
     # ------------------------------------------------------------------ outputs
     def attitude_at(self, t_us: int) -> tuple[float, float, float]:
@@ -502,6 +555,11 @@ class TransferAlignment:
         return self._last_tov is None or tov_us - self._last_tov >= self._period_us - tol
 
     def on_master(self, m: MasterMeasurement) -> UpdateResult | None:
+        s = self.successor
+        if s is not None:
+            s.on_master(m)
+            if m.tov_us - self._successor_since >= HANDOVER_US:
+                self.handover_ready = True
         if not self._started or not self._due(m.tov_us):
             return None
         try:
@@ -641,7 +699,7 @@ class TransferAlignment:
         else:
             self.healthy = True
             self._feedback(x, t_eval)
-            if (self._adapt_flex and self.reanchors < MAX_RESTARTS
+            if (self._adapt_flex and self.reanchors < MAX_RESTARTS and self.successor is None
                     and self.flex_level.restart_due(self._flex_start_scale)):
                 sf = self.flex_level.sigma_factor()
                 fx, fy, fz = (60.0 * math.degrees(cfg.flexure_sigma) * k for k in sf)
@@ -651,9 +709,9 @@ class TransferAlignment:
                 # at 6x the configured hull, heading RMS -20 %; docs/consistency.md, phase 20)
                 reach = MOUNT_REACH * cfg.flexure_sigma * max(sf)
                 p_mount = float(self.kf.P.diagonal()[L.mount].max()) if L.mount is not None else 0.0
-                self._reanchor(m, f"the hull flexes more than flexure_sigma_arcmin (learned "
-                                  f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)",
-                               min(cfg.mounting_sigma, math.sqrt(reach * reach + p_mount)))
+                self._start_successor(m, f"the hull flexes more than flexure_sigma_arcmin (learned "
+                                         f"{fx:.1f}/{fy:.1f}/{fz:.1f} arcmin about x/y/z)",
+                                      min(cfg.mounting_sigma, math.sqrt(reach * reach + p_mount)))
             elif (L.mount is not None and self.reanchors < MAX_RESTARTS
                     and self.anchor.restart_due(self.errors.q_ms, t_eval,
                                                 math.sqrt(float(self.kf.P.diagonal()[L.mount].max())))):

@@ -34,7 +34,9 @@ things follow the evidence:
   widened by ``sqrt(mismatch / RISE_RATIO)``, firmware_py/integrity.py);
 * :meth:`restart_due`: once the level is ``RESTART_RATIO`` times (in variance) the one the run
   started with, the engine restarts the filter from the learned mounting on the learned level
-  (re-anchoring, firmware_py/reanchor.py; the same bound on restarts).
+  (re-anchoring, firmware_py/reanchor.py; the same bound on restarts). The restarted filter runs
+  beside the old one and takes the outputs over once it has converged (make before break,
+  ``alignment.HANDOVER_US``; docs/consistency.md, phase 28).
 
 One bound couples the axes: the level about z (the hull's horizontal bending) never exceeds the
 larger of the levels about x and y (vertical bending, torsion). The attitude matching sees the z
@@ -86,6 +88,13 @@ class FlexureLevel:
         self._var = [self._sigma2] * 3          # E[x^2] + P, faded: at the start P is the level
         self._rising = [False, False, False]
         self._max_scale = LEVEL_CEILING * LEVEL_CEILING
+
+    def copy(self) -> "FlexureLevel":
+        """The same level and evidence, to go on learning apart (a restarted filter's)."""
+        c = FlexureLevel(1.0)
+        c.scale, c._var, c._rising = list(self.scale), list(self._var), list(self._rising)
+        c._sigma2, c._max_scale = self._sigma2, self._max_scale
+        return c
 
     def preset(self, factors) -> None:
         """Start from a level learned before (sigma over the configured one per axis, a stored

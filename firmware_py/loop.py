@@ -430,6 +430,10 @@ class Firmware:
                     return
             else:
                 self._diverged_since = None
+        if self.ta.handover_ready:
+            # a restart on a learned flexure level has converged beside the running filter:
+            # it takes the outputs over now (its re-anchor is told below, as an in-place one)
+            self.ta = self.ta.take_successor()
         faults = self.ta.fault_count
         if faults != self._last_fault_count:
             self._last_fault_count = faults

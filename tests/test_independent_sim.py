@@ -232,7 +232,7 @@ def test_strong_wave_bending_drags_the_mounting_and_the_heading_sigma_says_so(tm
     increment check widens the heading sigma (phase 21), the mean of the window statistic
     steadily, and the distance the mounting was dragged beyond its variance is added to its
     variance, so the restart's drag is covered as it happens."""
-    from firmware_py import flexure_level
+    from firmware_py import alignment, flexure_level
     from independent_case import replay_in_process, scored_frames
 
     rec = record(tmp_path / "wave9", 1, "adis16465", 180.0, flexure_wave_arcmin=(9.0, 13.5, 4.5))
@@ -247,10 +247,43 @@ def test_strong_wave_bending_drags_the_mounting_and_the_heading_sigma_says_so(tm
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)      # heading 99.5 %
 
+    # the check's own counterfactual: the restart taking the outputs over at once, as before the
+    # handover (phase 28), and no check
+    monkeypatch.setattr(alignment, "HANDOVER_US", 0)
     rec.config.write_text(rec.config.read_text() + "increment_check = false\n")
     frames, fw = replay_in_process(rec)
     err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
     assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.85     # 78 %
+
+
+@pytest.mark.interpreted_only      # patches the handover time (a module constant of a compiled module)
+def test_a_restart_on_a_learned_flexure_level_takes_the_outputs_over_only_once_converged(tmp_path, monkeypatch):
+    """Short seas, a hull at 3x the configured flexure with 3/4.5/1.5 arcmin of wave bending on
+    top, the unit 1/-0.8/2 deg off its configured axes, a 12 Hz hull line: the level is learned
+    and the filter restarts on it. A filter (re)started under that bending converges
+    dishonestly for its first seconds (the heading mounting dragged 0.3 deg in 2 s at a sigma of
+    0.1 deg); the restart taking the outputs over at once left the heading 95.6 % inside 3 sigma.
+    The restarted engine now runs beside the old one, which stays honest on its widened sigma,
+    and takes over after alignment.HANDOVER_US (docs/consistency.md, phase 28)."""
+    from firmware_py import alignment
+    from independent_case import replay_in_process, scored_frames
+
+    rec = record(tmp_path / "combo", 2, "adis16465", 180.0, roll_deg=8.0, motion_periods_s=(5.0, 4.0),
+                 flexure_scale=3.0, flexure_wave_arcmin=(3.0, 4.5, 1.5), mounting_deg=(1.0, -0.8, 2.0),
+                 vibration=((12.0, 0.002, 0.01),))
+    frames, fw = replay_in_process(rec)
+    events = [(t, e) for t, e in fw.drain_events() if "the hull flexes more" in e]
+    assert events and fw.ta.reanchors >= 2          # the mounting's re-anchor, then the level's
+    err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
+    assert valid > 0.95
+    assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)       # 100 % each
+    assert np.sqrt(np.mean(err[:, 2] ** 2)) < 0.08                          # 0.035 deg
+
+    monkeypatch.setattr(alignment, "HANDOVER_US", 0)        # the restart takes over at once
+    frames, fw = replay_in_process(rec)
+    err0, sig0, _ = scored_frames(rec, frames, CONVERGE_S)
+    assert np.mean(np.abs(err0[:, 2]) <= 3.0 * sig0[:, 2]) < 0.98           # 95.6 %
+    assert np.sqrt(np.mean(err0[:, 2] ** 2)) > 0.1                           # 0.125 deg
 
 
 @pytest.mark.parametrize("case", ["calm", "harbour"])
