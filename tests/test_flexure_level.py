@@ -145,3 +145,38 @@ def test_a_learned_level_is_stored_and_the_next_start_begins_at_it():
     assert fixed.flex_level.scale == [1.0, 1.0, 1.0]
     with pytest.raises(cal.CalibrationError, match="flexure_level"):
         cal.validate({**stored, "flexure_level": (1.0, 11.0, 1.0)})
+
+
+def test_a_restart_on_the_learned_level_runs_beside_the_filter_it_replaces(monkeypatch):
+    """Make before break (docs/consistency.md, phase 28): when the learned level calls for a
+    restart, the restarted filter is a new engine fed every sample and set, while the running
+    engine goes on exactly as it would have without the restart (its outputs are the ones the
+    receiver gets until the handover); after alignment.HANDOVER_US it is ready to be swapped in,
+    one re-anchor further, on the learned level."""
+    from firmware_py import alignment
+    from nav_scenario import Scenario, run
+
+    sc = Scenario(duration=5.0 + alignment.HANDOVER_US / 1e6 + 2.0, seed=3)
+    plain = run(sc)
+    calls = []
+
+    def due(self, start_scale):          # the level calls for a restart once, at about 5 s
+        calls.append(1)
+        return len(calls) == 50
+    monkeypatch.setattr(fl.FlexureLevel, "restart_due", due)
+    log = run(sc)
+    ta, twin = log.ta, plain.ta
+    s = ta.successor
+    assert s is not None and s is not ta and s.kf is not ta.kf and s.nav is not ta.nav
+    assert ta.handover_ready                                  # more than HANDOVER_US fed since
+    assert s.reanchors == ta.reanchors + 1 and s.reanchor_reason.startswith("the hull flexes")
+    assert s._t_imu == ta._t_imu                              # fed the same samples ...
+    assert abs(s._last_tov - ta._last_tov) < ta._period_us     # ... and sets, on its own step grid
+    assert s.flex_level is not ta.flex_level
+    # the running engine is the one it would have been: outputs identical to the twin's
+    assert ta.attitude_at(ta._t_imu) == twin.attitude_at(twin._t_imu)
+    assert ta.attitude_sigma() == twin.attitude_sigma()
+    assert np.array_equal(log.euler_err, plain.euler_err)
+    # the successor is a filter of its own, started again from the learned mounting
+    assert s.attitude_sigma() != ta.attitude_sigma()
+    assert ta.take_successor() is s and ta.successor is None and not ta.handover_ready
