@@ -434,6 +434,7 @@ class Firmware:
             # a restart on a learned flexure level has converged beside the running filter:
             # it takes the outputs over now (its re-anchor is told below, as an in-place one)
             self.ta = self.ta.take_successor()
+            self.judge.changed()
         faults = self.ta.fault_count
         if faults != self._last_fault_count:
             self._last_fault_count = faults
