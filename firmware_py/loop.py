@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace as dc_replace
 
-from .alignment import MasterMeasurement, TransferAlignment
+from .alignment import HANDOVER_US, MasterMeasurement, TransferAlignment
 from .codec import Codec, Rejection
 from .config import FirmwareConfig
 from .inbound import ReplayGuard
@@ -114,6 +114,7 @@ class Firmware:
         self._overruns_seen = 0
         self._last_fault_count = 0
         self._last_reanchors = 0
+        self._successor_told: TransferAlignment | None = None   # the restart told as begun
         self.imu_gate = ImuGate()
         self._imu_back_rejects = 0
         self._diverged_since: int | None = None
@@ -435,6 +436,11 @@ class Firmware:
             # it takes the outputs over now (its re-anchor is told below, as an in-place one)
             self.ta = self.ta.take_successor()
             self.judge.changed()
+        nxt = self.ta.successor
+        if nxt is not None and nxt is not self._successor_told:
+            self._successor_told = nxt
+            self._event(now_us, f"{nxt.reanchor_reason}: a new filter on that level converges beside "
+                                f"the running one and takes over in {HANDOVER_US / US:.0f} s")
         faults = self.ta.fault_count
         if faults != self._last_fault_count:
             self._last_fault_count = faults

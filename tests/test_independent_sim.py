@@ -273,7 +273,10 @@ def test_a_restart_on_a_learned_flexure_level_takes_the_outputs_over_only_once_c
                  vibration=((12.0, 0.002, 0.01),))
     frames, fw = replay_in_process(rec)
     events = [(t, e) for t, e in fw.drain_events() if "the hull flexes more" in e]
-    assert events and fw.ta.reanchors >= 2          # the mounting's re-anchor, then the level's
+    begun = [t for t, e in events if "takes over in 20 s" in e]
+    taken = [t for t, e in events if "filter restarted from the learned mounting" in e]
+    assert begun and taken and taken[0] - begun[0] == pytest.approx(20e6, abs=0.2e6)   # told twice
+    assert fw.ta.reanchors >= 2          # the mounting's re-anchor, then the level's
     err, sig, valid = scored_frames(rec, frames, CONVERGE_S)
     assert valid > 0.95
     assert np.all(np.mean(np.abs(err) <= 3.0 * sig, axis=0) >= 0.99)       # 100 % each
