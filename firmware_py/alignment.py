@@ -67,6 +67,7 @@ states; 40 since the accelerometer rotation, +4.6 % replay CPU) ~0.25 ms, ``atti
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 from typing import Any
@@ -257,32 +258,32 @@ class TransferAlignment:
         """Start the filter again from the learned mounting, the other parameters back to their
         start values (firmware_py/reanchor.py says why; ``why``: the loop's event says it);
         ``mount_sigma``: the learned mounting's prior for the new run (None: the configured one)."""
-        self.reanchors += 1
-        self.reanchor_reason = why
-        self._mount_sigma = mount_sigma if mount_sigma is not None else self.cfg.mounting_sigma
-        self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms))
+        self._reanchor_into(self, m, why, mount_sigma)
+
+    def _reanchor_into(self, eng: TransferAlignment, m: MasterMeasurement, why: str,
+                       mount_sigma: float | None) -> None:
+        """Start ``eng`` (this engine, or a new one beside it) as this engine re-anchored: one
+        restart more, the learned mounting with ``mount_sigma`` as its prior, the other parameters
+        back to their start values, the temperature span from now, at this engine's IMU time and
+        position."""
+        eng.reanchors = self.reanchors + 1
+        eng.reanchor_reason = why
+        eng._mount_sigma = mount_sigma if mount_sigma is not None else self.cfg.mounting_sigma
+        self._start_again(m, replace(self._init_errors, q_ms=self.errors.q_ms), eng)
 
     def _start_successor(self, m: MasterMeasurement, why: str, mount_sigma: float) -> None:
-        """:meth:`_reanchor` as a new engine beside this one (make before break, HANDOVER_US):
-        the same start (the learned mounting with ``mount_sigma``, the other parameters back to
-        their start values, the learned flexure level, the temperature span from now), while this
-        engine keeps the outputs. The hull's level goes on being learned by each engine on its own
-        filter's states; the successor's is the one kept."""
-        nav = self.nav
-        assert nav is not None          # restarts follow a start
+        """:meth:`_reanchor` as a new engine beside this one (make before break, HANDOVER_US),
+        on the learned flexure level, while this engine keeps the outputs. The hull's level goes
+        on being learned by each engine on its own filter's states; the successor's is the one
+        kept."""
         s = TransferAlignment(self.cfg)
         s._started = True               # a restart: the safe state a fault returns to stays ours
         s._init_errors = self._init_errors
         s._faults, s.last_fault = self._faults, self.last_fault
-        s.reanchors = self.reanchors + 1
-        s.reanchor_reason = why
-        s._mount_sigma = mount_sigma
-        s.errors = replace(self._init_errors, q_ms=self.errors.q_ms)
         s.thermal.ref = self.thermal.ref
-        s.thermal.restart()
-        s.flex_level = self.flex_level.copy()
+        s.flex_level = copy.deepcopy(self.flex_level)
         s.model.set_flexure_scale(s.flex_level.scale)
-        s.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
+        self._reanchor_into(s, m, why, mount_sigma)
         self.successor = s
         self._successor_since = m.tov_us
         self.handover_ready = False
@@ -295,13 +296,16 @@ class TransferAlignment:
         self.handover_ready = False
         return s
 
-    def _start_again(self, m: MasterMeasurement, errors: SensorErrors) -> None:
-        """Coarse alignment on ``m`` at the current position and IMU time, from ``errors``."""
-        self.errors = errors
+    def _start_again(self, m: MasterMeasurement, errors: SensorErrors,
+                     eng: TransferAlignment | None = None) -> None:
+        """Coarse alignment of ``eng`` (this engine when None) on ``m`` at this engine's position
+        and IMU time, from ``errors``."""
+        e = eng if eng is not None else self
         nav = self.nav
         assert nav is not None          # restarts follow a start
-        self.thermal.restart()        # the prior covers the bias at today's temperature
-        self.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
+        e.errors = errors
+        e.thermal.restart()           # the prior covers the bias at today's temperature
+        e.start(self._t_imu, m, nav.lat, nav.lon, nav.h)
 
     def _initial_P(self) -> np.ndarray:
         cfg, L = self.cfg, self.layout

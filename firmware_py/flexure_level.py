@@ -89,13 +89,6 @@ class FlexureLevel:
         self._rising = [False, False, False]
         self._max_scale = LEVEL_CEILING * LEVEL_CEILING
 
-    def copy(self) -> "FlexureLevel":
-        """The same level and evidence, to go on learning apart (a restarted filter's)."""
-        c = FlexureLevel(1.0)
-        c.scale, c._var, c._rising = list(self.scale), list(self._var), list(self._rising)
-        c._sigma2, c._max_scale = self._sigma2, self._max_scale
-        return c
-
     def preset(self, factors) -> None:
         """Start from a level learned before (sigma over the configured one per axis, a stored
         calibration; below 1 is the configured level)."""
